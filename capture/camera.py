@@ -1,0 +1,209 @@
+"""Camera model: intrinsics, lens distortion, pose, projection; a rig of cameras; TOML.
+
+Conventions (OpenCV's): a world point X maps to camera coordinates x_c = R X + t;
+pixel coordinates follow the Brown-Conrady model with coefficients
+(k1, k2, p1, p2, k3). Units: metres for t and world points, pixels for K.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .errors import InputError
+
+
+@dataclass
+class Camera:
+    """One calibrated camera.
+
+    K: (3, 3) intrinsic matrix in pixels; dist: (5,) k1, k2, p1, p2, k3;
+    R: (3, 3) world-to-camera rotation; t: (3,) world-to-camera translation in metres;
+    width, height: image size in pixels. `rms_px` is the calibration's RMS reprojection
+    error (NaN if unknown).
+    """
+
+    name: str
+    width: int
+    height: int
+    K: np.ndarray
+    dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rms_px: float = float("nan")
+
+    def __post_init__(self) -> None:
+        self.K = np.asarray(self.K, dtype=float).reshape(3, 3)
+        self.dist = np.asarray(self.dist, dtype=float).reshape(-1)
+        if self.dist.size < 5:
+            self.dist = np.concatenate([self.dist, np.zeros(5 - self.dist.size)])
+        self.R = np.asarray(self.R, dtype=float).reshape(3, 3)
+        self.t = np.asarray(self.t, dtype=float).reshape(3)
+
+    @property
+    def center(self) -> np.ndarray:
+        """Optical centre in world coordinates, (3,) metres."""
+        return -self.R.T @ self.t
+
+    @property
+    def projection_matrix(self) -> np.ndarray:
+        """(3, 4) P = K [R | t] for undistorted pixel coordinates."""
+        return self.K @ np.hstack([self.R, self.t[:, None]])
+
+    @property
+    def rvec(self) -> np.ndarray:
+        """Rodrigues vector of R, (3,)."""
+        return Rotation.from_matrix(self.R).as_rotvec()
+
+    def to_camera(self, points: np.ndarray) -> np.ndarray:
+        """World points (..., 3) m to camera coordinates (..., 3) m."""
+        return np.asarray(points) @ self.R.T + self.t
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """World points (..., 3) m to distorted pixel coordinates (..., 2).
+
+        Points behind the camera (z_c <= 0) give NaN.
+        """
+        pc = self.to_camera(points)
+        z = pc[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xn = pc[..., :2] / z[..., None]
+        xn = np.where((z > 0)[..., None], xn, np.nan)
+        return self.distort_normalized(xn) @ self.K[:2, :2].T + self.K[:2, 2]
+
+    def distort_normalized(self, xn: np.ndarray) -> np.ndarray:
+        """Apply the lens distortion to normalised image coordinates (..., 2)."""
+        k1, k2, p1, p2, k3 = self.dist[:5]
+        x, y = xn[..., 0], xn[..., 1]
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return np.stack([xd, yd], axis=-1)
+
+    def undistort_pixels(self, pixels: np.ndarray) -> np.ndarray:
+        """Distorted pixels (..., 2) to normalised, undistorted image coordinates (..., 2)."""
+        import cv2
+
+        pts = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+        und = cv2.undistortPointsIter(pts, self.K, self.dist, None, None, criteria)
+        return und.reshape(np.shape(pixels))
+
+    def to_dict(self) -> dict:
+        return {
+            "width": int(self.width),
+            "height": int(self.height),
+            "K": self.K.tolist(),
+            "dist": self.dist.tolist(),
+            "R": self.R.tolist(),
+            "t": self.t.tolist(),
+            "rms_px": float(self.rms_px),
+        }
+
+    @classmethod
+    def from_dict(cls, name: str, d: dict, source: str = "") -> "Camera":
+        where = f"{source}: camera '{name}'" if source else f"camera '{name}'"
+        try:
+            cam = cls(
+                name=name,
+                width=int(d["width"]),
+                height=int(d["height"]),
+                K=d["K"],
+                dist=d.get("dist", [0.0] * 5),
+                R=d.get("R", np.eye(3).tolist()),
+                t=d.get("t", [0.0, 0.0, 0.0]),
+                rms_px=float(d.get("rms_px", float("nan"))),
+            )
+        except KeyError as exc:
+            raise InputError(f"{where}: missing key {exc.args[0]!r}") from None
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{where}: malformed value ({exc})") from None
+        if cam.width <= 0 or cam.height <= 0:
+            raise InputError(f"{where}: image size must be positive, got {cam.width}x{cam.height}")
+        if not np.all(np.isfinite(cam.K)) or cam.K[0, 0] <= 0 or cam.K[1, 1] <= 0:
+            raise InputError(f"{where}: focal lengths must be positive and finite")
+        if not np.allclose(cam.R @ cam.R.T, np.eye(3), atol=1e-6) or np.linalg.det(cam.R) < 0:
+            raise InputError(f"{where}: R is not a rotation matrix")
+        return cam
+
+
+@dataclass
+class Rig:
+    """The calibrated cameras of a session, in a fixed order."""
+
+    cameras: list[Camera]
+
+    def __iter__(self) -> Iterator[Camera]:
+        return iter(self.cameras)
+
+    def __len__(self) -> int:
+        return len(self.cameras)
+
+    def __getitem__(self, key: int | str) -> Camera:
+        if isinstance(key, str):
+            for cam in self.cameras:
+                if cam.name == key:
+                    return cam
+            raise KeyError(key)
+        return self.cameras[key]
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """World points (..., 3) to pixels in every camera, (C, ..., 2)."""
+        return np.stack([cam.project(points) for cam in self.cameras])
+
+    def to_toml(self, meta: dict | None = None) -> str:
+        """TOML text: one [cameras.<name>] table per camera, plus optional [meta]."""
+        lines = []
+        if meta:
+            lines.append("[meta]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in meta.items()]
+            lines.append("")
+        for cam in self.cameras:
+            lines.append(f"[cameras.{cam.name}]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in cam.to_dict().items()]
+            lines.append("")
+        return "\n".join(lines)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, names: Sequence[str] | None = None) -> "Rig":
+        """Read a rig; `names` orders (and restricts) the cameras."""
+        path = Path(path)
+        try:
+            doc = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise InputError(f"{path}: no such file") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"{path}: not valid TOML ({exc})") from None
+        cams = doc.get("cameras")
+        if not isinstance(cams, dict) or not cams:
+            raise InputError(f"{path}: no [cameras.<name>] tables")
+        names = list(names) if names is not None else list(cams)
+        missing = [n for n in names if n not in cams]
+        if missing:
+            raise InputError(f"{path}: no calibration for camera(s) {', '.join(missing)}")
+        return cls([Camera.from_dict(n, cams[n], str(path)) for n in names])
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        return "nan" if np.isnan(v) else repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")

@@ -1,0 +1,1 @@
+"""Virtual capture rig: renders recordings of a known motion (our ground truth)."""

@@ -1,0 +1,1 @@
+"""pipeline: the application (sessions, jaw kinematics, tables, muscles, Rerun logging, command line)."""

@@ -1,0 +1,97 @@
+"""The `jawlab` command line.
+
+Exit codes: 0 success, 2 bad input (one line naming the file and the problem),
+1 internal error. Each subcommand's work lives in the module named in its
+handler; this file only parses arguments and maps errors to exit codes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+# "module:function" of each subcommand's handler; the handler takes the parsed
+# arguments and returns the exit code. Imported lazily so `--help` stays fast.
+HANDLERS = {
+    "robot": "pipeline.robot_report:run",
+    "synth": "pipeline.synth_session:run",
+    "calibrate": "pipeline.calibrate_session:run",
+    "process": "pipeline.process:run",
+    "workspace": "pipeline.workspace_report:run",
+    "replay": "pipeline.replay_run:run",
+    "demo": "pipeline.demo:run",
+    "view": "pipeline.view:run",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="jawlab",
+        description="Jaw motion capture, jaw kinematics, muscle lengths and 6-UPS Stewart robot replay.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("robot", help="print the robot's geometry and check it covers the jaw workspace")
+    p.add_argument("--robot", type=Path, default=None, help="robot TOML (default: data/robot.toml)")
+
+    p = sub.add_parser("synth", help="render a synthetic session (videos, calibration footage, truth)")
+    p.add_argument("subject", type=Path, help="subject description TOML")
+    p.add_argument("--out", type=Path, required=True, help="session folder to write")
+
+    p = sub.add_parser("calibrate", help="calibrate the cameras of a session from its board footage")
+    p.add_argument("session", type=Path, help="session folder")
+
+    p = sub.add_parser("process", help="markers, jaw pose, workspace and muscles from a session or a C3D file")
+    p.add_argument("session", type=Path, help="session folder or C3D file")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: SESSION/out)")
+
+    p = sub.add_parser("workspace", help="pooled workspace table (Table III layout) over processed sessions")
+    p.add_argument("dirs", type=Path, nargs="+", metavar="DIR", help="processed session output folders")
+    p.add_argument("--out", type=Path, default=None, help="CSV file to write")
+    p.add_argument("--paper", action="store_true", help="show the paper's Table III beside ours")
+
+    p = sub.add_parser("replay", help="replay a scenario on the simulated 6-UPS robot with force control")
+    p.add_argument("scenario", type=Path, help="scenario TOML (see data/scenarios/)")
+    p.add_argument("--trajectory", type=Path, default=None, help="jaw_pose.parquet to replay")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: out/replay/<scenario>)")
+
+    p = sub.add_parser("demo", help="run the whole chain on the sample in data/")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default: out/demo)")
+
+    p = sub.add_parser("view", help="open a Rerun recording in the viewer")
+    p.add_argument("file", type=Path, help=".rrd file")
+    return parser
+
+
+def _input_errors() -> tuple[type[BaseException], ...]:
+    from capture.errors import InputError as CaptureInputError
+    from pipeline.errors import InputError as PipelineInputError
+    from replay.errors import InputError as ReplayInputError
+
+    return (CaptureInputError, PipelineInputError, ReplayInputError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    module_name, func_name = HANDLERS[args.command].split(":")
+    try:
+        handler = getattr(importlib.import_module(module_name), func_name)
+        return int(handler(args) or 0)
+    except _input_errors() as exc:
+        print(f"jawlab {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"jawlab {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # an internal error: say so, with the traceback for a bug report
+        import traceback
+
+        traceback.print_exc()
+        print(f"jawlab {args.command}: internal error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,120 @@
+"""Files on disk: atomic writes, Parquet tables with units in the schema metadata.
+
+Every result is written to a temporary file beside its destination and renamed
+into place, so an interrupted run never leaves a file that looks complete and
+never half-overwrites an earlier result.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .errors import InputError
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside `path`; rename it onto `path` only if the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary folder beside `path`; it replaces `path` only if the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent))
+    try:
+        yield tmp
+        if path.exists():
+            old = path.with_name(f".{path.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Write a text file atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def write_json(path: str | os.PathLike, obj) -> None:
+    """Write a JSON file atomically (indented, keys in the given order)."""
+    write_text(path, json.dumps(obj, indent=2) + "\n")
+
+
+def write_parquet(
+    path: str | os.PathLike,
+    table: pd.DataFrame,
+    units: Mapping[str, str],
+    metadata: Mapping[str, str] | None = None,
+) -> None:
+    """Write `table` as Parquet atomically, with each column's unit in the schema metadata.
+
+    `units` maps column name to unit ("m", "mm", "deg", "s", "px", "N", "1"); every column
+    must have one. `metadata` adds free key/value pairs (conventions, source, ...).
+    """
+    missing = [c for c in table.columns if c not in units]
+    if missing:
+        raise ValueError(f"no unit given for columns {missing}")
+    arrow = pa.Table.from_pandas(table, preserve_index=False)
+    fields = [
+        field.with_metadata({"unit": units[field.name]}) for field in arrow.schema
+    ]
+    meta = dict(arrow.schema.metadata or {})
+    meta[b"jawlab.units"] = json.dumps({c: units[c] for c in table.columns}).encode()
+    for key, value in (metadata or {}).items():
+        meta[f"jawlab.{key}".encode()] = str(value).encode()
+    arrow = arrow.cast(pa.schema(fields, metadata=meta))
+    with atomic_path(path) as tmp:
+        pq.write_table(arrow, tmp)
+
+
+def read_parquet(path: str | os.PathLike, required: Sequence[str] = ()) -> pd.DataFrame:
+    """Read a Parquet table, raising InputError naming the file if it is unreadable or lacks columns."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    try:
+        table = pq.read_table(path).to_pandas()
+    except Exception as exc:  # pyarrow raises several types for corrupt files
+        raise InputError(f"{path}: not a readable Parquet file ({exc.__class__.__name__}: {exc})") from None
+    absent = [c for c in required if c not in table.columns]
+    if absent:
+        raise InputError(f"{path}: missing columns {', '.join(absent)}")
+    return table
+
+
+def parquet_metadata(path: str | os.PathLike) -> dict[str, str]:
+    """The jawlab key/value metadata of a Parquet file (units as JSON under 'units')."""
+    meta = pq.read_schema(path).metadata or {}
+    return {
+        k.decode()[len("jawlab."):]: v.decode()
+        for k, v in meta.items()
+        if k.startswith(b"jawlab.")
+    }

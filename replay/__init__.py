@@ -1,0 +1,1 @@
+"""replay: the 6-UPS Stewart robot (geometry, kinematics, dynamics, control, contact, closed-loop simulation)."""
