@@ -1,0 +1,54 @@
+"""3D marker trajectories: what capture produces (from videos or a C3D file)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class MarkerTrajectories:
+    """Labelled 3D markers over time.
+
+    names: (M,) marker names; time_s: (F,) seconds; positions: (F, M, 3) metres in the
+    capture's world frame, NaN where not seen; reproj_px: (F, M) RMS reprojection error
+    in pixels (NaN where unknown, e.g. from C3D); n_views: (F, M) number of camera views
+    used (0 where not reconstructed, -1 where unknown). `rate_hz` is the frame rate.
+    """
+
+    names: tuple[str, ...]
+    time_s: np.ndarray
+    positions: np.ndarray
+    reproj_px: np.ndarray = field(default=None)  # type: ignore[assignment]
+    n_views: np.ndarray = field(default=None)  # type: ignore[assignment]
+    rate_hz: float = float("nan")
+
+    def __post_init__(self) -> None:
+        self.names = tuple(self.names)
+        self.time_s = np.asarray(self.time_s, dtype=float)
+        self.positions = np.asarray(self.positions, dtype=float)
+        n_frames, n_markers = self.positions.shape[:2]
+        if self.positions.shape != (n_frames, len(self.names), 3) or self.time_s.shape != (n_frames,):
+            raise ValueError(
+                f"inconsistent shapes: names {len(self.names)}, time {self.time_s.shape}, "
+                f"positions {self.positions.shape}"
+            )
+        if self.reproj_px is None:
+            self.reproj_px = np.full((n_frames, n_markers), np.nan)
+        if self.n_views is None:
+            self.n_views = np.full((n_frames, n_markers), -1, dtype=int)
+        if np.isnan(self.rate_hz) and n_frames > 1:
+            self.rate_hz = float((n_frames - 1) / (self.time_s[-1] - self.time_s[0]))
+
+    @property
+    def n_frames(self) -> int:
+        return self.positions.shape[0]
+
+    def select(self, names: list[str] | tuple[str, ...]) -> "MarkerTrajectories":
+        """The same trajectories restricted to (and ordered as) `names`."""
+        idx = [self.names.index(n) for n in names]
+        return MarkerTrajectories(
+            tuple(names), self.time_s, self.positions[:, idx], self.reproj_px[:, idx],
+            self.n_views[:, idx], self.rate_hz,
+        )
