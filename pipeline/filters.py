@@ -1,0 +1,148 @@
+"""Smoothing of the jaw pose: the paper's moving average, a zero-phase Butterworth,
+their frequency responses, the chewing frequency found in the data, and the warning
+when the window would flatten the chewing it is meant to smooth.
+
+Signals are (N, ...) arrays sampled at `rate_hz`, filtered along axis 0; NaN marks
+samples that do not exist (a gap in the pose) and stays NaN in the output.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage, signal
+
+
+def moving_average(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average of `window` samples along axis 0 (the paper's smoothing).
+
+    Sample i averages samples i - window//2 .. i + (window-1)//2 (for an even window the
+    extra sample is the earlier one, as scipy.ndimage.uniform_filter1d places it: half a
+    sample of lag, 0.5/rate seconds). Edges and gaps: each output is the mean of the
+    samples of its window that exist, so near the ends of the record and next to a NaN
+    gap the window shrinks (down to half its width at the ends) instead of inventing
+    samples by padding. NaN input samples stay NaN.
+    """
+    x = np.asarray(x, dtype=float)
+    window = int(window)
+    if window < 1:
+        raise ValueError("moving-average window must be at least 1 sample")
+    if window == 1 or x.shape[0] == 0:
+        return x.copy()
+    missing = np.isnan(x)
+    kwargs = dict(size=window, axis=0, mode="constant", cval=0.0)
+    if not missing.any():
+        # The count of samples in each window depends on position only.
+        total = ndimage.uniform_filter1d(x, **kwargs)
+        count = ndimage.uniform_filter1d(np.ones(x.shape[0]), **kwargs)
+        return total / count.reshape((-1,) + (1,) * (x.ndim - 1))
+    total = ndimage.uniform_filter1d(np.where(missing, 0.0, x), **kwargs)
+    count = ndimage.uniform_filter1d((~missing).astype(float), **kwargs)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = total / count
+    out[missing] = np.nan
+    return out
+
+
+def moving_average_response(frequency_hz: np.ndarray, window: int, rate_hz: float) -> np.ndarray:
+    """Amplitude gain |H(f)| of a `window`-sample moving average at `rate_hz` (analytic).
+
+    H(f) = sin(pi f N / fs) / (N sin(pi f / fs)) (the Dirichlet kernel), 1 at f = 0.
+    """
+    f = np.asarray(frequency_hz, dtype=float) / rate_hz
+    n = int(window)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = np.sin(np.pi * f * n) / (n * np.sin(np.pi * f))
+    return np.abs(np.where(np.isclose(np.sin(np.pi * f), 0.0), 1.0, h))
+
+
+def _butter_sos(cutoff_hz: float, rate_hz: float, order: int) -> np.ndarray:
+    if not 0 < cutoff_hz < rate_hz / 2:
+        raise ValueError(f"Butterworth cutoff {cutoff_hz} Hz must lie between 0 and {rate_hz / 2} Hz (Nyquist)")
+    return signal.butter(int(order), cutoff_hz, btype="low", fs=rate_hz, output="sos")
+
+
+def butterworth(x: np.ndarray, cutoff_hz: float, rate_hz: float, order: int = 4) -> np.ndarray:
+    """Zero-phase low-pass Butterworth (forward and backward, scipy.signal.sosfiltfilt).
+
+    Each run of samples between NaN gaps is filtered on its own (odd-reflection padding
+    at its ends, shortened for short runs); NaN stays NaN. The effective gain is the
+    filter's squared (see `butterworth_response`), -6 dB at `cutoff_hz`.
+    """
+    x = np.asarray(x, dtype=float)
+    sos = _butter_sos(cutoff_hz, rate_hz, order)
+    flat = x.reshape(x.shape[0], -1)
+    out = np.full_like(flat, np.nan)
+    default_pad = 3 * (2 * len(sos) + 1)
+    for j in range(flat.shape[1]):
+        col = flat[:, j]
+        finite = np.isfinite(col)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], finite.astype(int), [0]])))
+        for start, stop in zip(edges[::2], edges[1::2]):
+            run = col[start:stop]
+            if run.size < 2:
+                out[start:stop, j] = run
+                continue
+            out[start:stop, j] = signal.sosfiltfilt(sos, run, padlen=min(default_pad, run.size - 1))
+    return out.reshape(x.shape)
+
+
+def butterworth_response(frequency_hz: np.ndarray, cutoff_hz: float, rate_hz: float, order: int = 4) -> np.ndarray:
+    """Amplitude gain of `butterworth` (the digital filter's |H|^2, since it runs twice)."""
+    sos = _butter_sos(cutoff_hz, rate_hz, order)
+    _, h = signal.sosfreqz(sos, worN=np.atleast_1d(np.asarray(frequency_hz, dtype=float)), fs=rate_hz)
+    return np.abs(h) ** 2
+
+
+def chewing_frequency(x: np.ndarray, rate_hz: float, band_hz: tuple[float, float] = (0.3, 5.0)) -> float:
+    """The dominant frequency (Hz) of a multi-channel motion (N, C), within `band_hz`.
+
+    Each channel is detrended and scaled to unit power (so metres and radians weigh
+    alike), the periodograms are summed, and the peak inside the band is refined by a
+    parabola through the three bins around it (zero padding to 8x for resolution).
+    NaN samples are bridged linearly first. NaN if the record is too short for the band.
+    """
+    x = np.asarray(x, dtype=float).reshape(np.shape(x)[0], -1)
+    n = x.shape[0]
+    if n < 8 or n / rate_hz < 1.0 / band_hz[0]:
+        return float("nan")
+    t = np.arange(n)
+    cols = []
+    for c in x.T:
+        ok = np.isfinite(c)
+        if ok.sum() < 8:
+            continue
+        c = np.interp(t, t[ok], c[ok])
+        c = signal.detrend(c)
+        power = np.sum(c * c)
+        if power > 0:
+            cols.append(c / np.sqrt(power))
+    if not cols:
+        return float("nan")
+    nfft = int(2 ** np.ceil(np.log2(8 * n)))
+    freqs = np.fft.rfftfreq(nfft, 1.0 / rate_hz)
+    spectrum = np.sum(np.abs(np.fft.rfft(np.hanning(n)[:, None] * np.array(cols).T, n=nfft, axis=0)) ** 2, axis=1)
+    inside = np.flatnonzero((freqs >= band_hz[0]) & (freqs <= band_hz[1]))
+    if inside.size < 3:
+        return float("nan")
+    k = inside[np.argmax(spectrum[inside])]
+    if 0 < k < len(spectrum) - 1:
+        a, b, c = np.log(spectrum[k - 1:k + 2] + 1e-300)
+        shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) != 0 else 0.0
+        return float(freqs[k] + shift * (freqs[1] - freqs[0]))
+    return float(freqs[k])
+
+
+def attenuation_warning(window: int, rate_hz: float, frequency_hz: float, limit: float = 0.05) -> str | None:
+    """A one-line warning when the moving average attenuates `frequency_hz` by more than `limit`.
+
+    None when it passes at least 1 - limit of that frequency's amplitude (or the
+    frequency is unknown).
+    """
+    if not np.isfinite(frequency_hz):
+        return None
+    gain = float(moving_average_response(frequency_hz, window, rate_hz))
+    if 1.0 - gain <= limit:
+        return None
+    return (f"the {window}-sample moving average at {rate_hz:g} Hz ({window / rate_hz:.3g} s) passes "
+            f"{100 * gain:.0f} % of the {frequency_hz:.2f} Hz chewing motion found in the data "
+            f"(attenuates it by {100 * (1 - gain):.0f} %, more than {100 * limit:g} %)")
