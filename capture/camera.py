@@ -92,7 +92,8 @@ class Camera:
 
         pts = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-        und = cv2.undistortPointsIter(pts, self.K, self.dist, None, None, criteria)
+        # OpenCV 5 folded undistortPointsIter into undistortPoints (criteria argument)
+        und = cv2.undistortPoints(pts, self.K, self.dist, R=None, P=None, criteria=criteria)
         return und.reshape(np.shape(pixels))
 
     def to_dict(self) -> dict:
