@@ -1,0 +1,298 @@
+"""Video files: streaming frame reader, probing, and an atomic mp4 writer (PyAV).
+
+Reading streams one decoded frame at a time, so memory stays flat whatever the
+length of the video. Frames come as numpy arrays, grey (H, W) uint8 or RGB
+(H, W, 3) uint8, with the frame index and its presentation time in seconds.
+
+Writing: AV1 (SVT-AV1) by default, H.264 (libx264) on request, both in mp4, both
+playable by Rerun (the native viewer decodes AV1 itself; H.264 needs ffmpeg on
+PATH). Grey frames go straight into the luma plane of full-range yuv420p (no
+colour conversion, no 16-235 requantisation), chroma planes constant.
+
+Why these settings (measured on 720p frames of 8 px-radius markers on a noisy,
+unevenly lit background, intensity-weighted centroids before vs after a round
+trip; tests/capture/test_video.py checks the shift stays below 0.1 px RMS):
+AV1 preset 10, CRF 20 shifted marker centres by 0.03 px RMS (0.14 px max),
+encoded at 150-400 frames/s in 0.2 MB per 150 frames; H.264 veryfast CRF 18
+shifted them by 0.04 px RMS at ~190 frames/s; CRF <= 14 keeps the sensor noise
+and costs 50-100x the bytes for a 0.01 px gain. At 0.5 m and f = 1400 px,
+0.03 px is 0.01 mm: negligible beside the 0.2 mm 3D target. The encoders
+smooth the sensor noise, as the compressing firmware of real cameras does.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import InputError
+
+# Quiet SVT-AV1's banner on stderr (level 1 = errors only); read when an encoder opens.
+os.environ.setdefault("SVT_LOG", "1")
+
+#: Encoder settings per codec name: (PyAV encoder, options). See the module docstring.
+CODECS = {
+    "av1": ("libsvtav1", {"preset": "10", "crf": "20"}),
+    "h264": ("libx264", {"preset": "veryfast", "crf": "18"}),
+}
+#: A keyframe at least this often (s), so a viewer can seek without decoding from the start.
+KEYFRAME_INTERVAL_S = 2.0
+
+_FULL_RANGE = 2  # AVCOL_RANGE_JPEG: luma spans 0-255
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    """What a video file holds: frame count, rate (Hz), size (px), codec name, duration (s)."""
+
+    path: Path
+    n_frames: int
+    rate_hz: float
+    width: int
+    height: int
+    codec: str
+    duration_s: float
+
+
+class Frame(NamedTuple):
+    """One decoded frame: index from 0, presentation time in s, image (H, W) or (H, W, 3) uint8."""
+
+    index: int
+    time_s: float
+    image: np.ndarray
+
+
+def _open(path: Path):
+    import av
+
+    if not path.is_file():
+        raise InputError(f"{path}: no such video file")
+    try:
+        container = av.open(str(path), "r")
+    except av.error.FFmpegError as exc:
+        raise InputError(f"{path}: not a readable video ({_reason(exc)})") from None
+    if not container.streams.video:
+        container.close()
+        raise InputError(f"{path}: no video stream")
+    return container
+
+
+def _reason(exc: BaseException) -> str:
+    return str(getattr(exc, "strerror", None) or exc).strip().splitlines()[0]
+
+
+def probe(path: str | os.PathLike, verify: bool = True) -> VideoInfo:
+    """Frame count, rate, size and codec of a video, from its container.
+
+    With `verify`, the packets are demuxed (not decoded, a few ms) and counted, so a
+    truncated file whose header promises more frames raises InputError.
+    """
+    import av
+
+    path = Path(path)
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        rate = stream.average_rate or stream.guessed_rate or stream.base_rate
+        if not rate:
+            raise InputError(f"{path}: the video stream has no frame rate")
+        n_header = int(stream.frames or 0)
+        n_frames = n_header
+        if verify or n_header == 0:
+            try:
+                n_frames = sum(1 for p in container.demux(stream) if p.size > 0)
+            except av.error.FFmpegError as exc:
+                raise InputError(f"{path}: damaged video ({_reason(exc)})") from None
+            if n_header and n_frames < n_header:
+                raise InputError(f"{path}: truncated video: {n_frames} of {n_header} frames present")
+        if n_frames == 0:
+            raise InputError(f"{path}: the video has no frames")
+        ctx = stream.codec_context
+        return VideoInfo(path, n_frames, float(rate), int(ctx.width), int(ctx.height),
+                         ctx.codec.canonical_name, n_frames / float(rate))
+    finally:
+        container.close()
+
+
+def _image(frame, color: str) -> np.ndarray:
+    """The decoded frame as a numpy array; grey from full-range YUV is the luma plane itself."""
+    if color == "gray":
+        fmt = frame.format.name
+        if fmt in ("yuvj420p", "gray") or (fmt in ("yuv420p", "yuv444p") and frame.color_range == _FULL_RANGE):
+            plane = frame.planes[0]
+            y = np.frombuffer(plane, np.uint8).reshape(frame.height, plane.line_size)
+            return y[:, : frame.width].copy()  # the decoder reuses its buffers
+        return frame.to_ndarray(format="gray")
+    return frame.to_ndarray(format="rgb24")
+
+
+def read_frames(path: str | os.PathLike, color: str = "gray", start: int = 0,
+                stop: int | None = None) -> Iterator[Frame]:
+    """Yield the frames [start, stop) of a video one at a time (memory flat in its length).
+
+    color: "gray" -> (H, W) uint8, "rgb" -> (H, W, 3) uint8. A damaged or truncated
+    stream raises InputError naming the file (also when it ends before the frame count
+    its header states).
+    """
+    import av
+
+    if color not in ("gray", "rgb"):
+        raise ValueError(f"color must be 'gray' or 'rgb', not {color!r}")
+    path = Path(path)
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"  # frame threads: decoding is most of the cost
+        n_header = int(stream.frames or 0)
+        t0 = None
+        index = -1
+        try:
+            for index, frame in enumerate(container.decode(stream)):
+                if stop is not None and index >= stop:
+                    return
+                if frame.pts is not None and t0 is None:
+                    t0 = 0.0 if stream.start_time is None else float(stream.start_time * stream.time_base)
+                if index < start:
+                    continue
+                time_s = (float(frame.pts * stream.time_base) - (t0 or 0.0)) if frame.pts is not None \
+                    else index / float(stream.average_rate)
+                yield Frame(index, time_s, _image(frame, color))
+        except av.error.FFmpegError as exc:
+            raise InputError(f"{path}: damaged video at frame {index + 1} ({_reason(exc)})") from None
+        if n_header and index + 1 < n_header and (stop is None or index + 1 < stop):
+            raise InputError(f"{path}: truncated video: decoded {index + 1} of {n_header} frames")
+    finally:
+        container.close()
+
+
+class VideoReader:
+    """A video opened for streaming: `info` (probed), iteration yields Frame."""
+
+    def __init__(self, path: str | os.PathLike, color: str = "gray"):
+        self.path = Path(path)
+        self.color = color
+        self.info = probe(self.path)
+
+    def __len__(self) -> int:
+        return self.info.n_frames
+
+    def __iter__(self) -> Iterator[Frame]:
+        return read_frames(self.path, self.color)
+
+    def frames(self, start: int = 0, stop: int | None = None) -> Iterator[Frame]:
+        return read_frames(self.path, self.color, start, stop)
+
+
+class VideoWriter:
+    """Write an mp4 atomically: frames go to a temporary file beside `path`, renamed on close.
+
+    Use as a context manager; an exception inside the block deletes the temporary file
+    and leaves any earlier `path` untouched. Frames: (H, W) uint8 grey or (H, W, 3)
+    uint8 RGB, all of size width x height.
+    """
+
+    def __init__(self, path: str | os.PathLike, rate_hz: float, width: int, height: int,
+                 codec: str = "av1", crf: int | None = None):
+        import av
+
+        if codec not in CODECS:
+            raise ValueError(f"codec must be one of {', '.join(CODECS)}, not {codec!r}")
+        if width % 2 or height % 2:
+            raise ValueError(f"yuv420p needs an even frame size, got {width}x{height}")
+        self.path = Path(path)
+        self.width, self.height = int(width), int(height)
+        self.n_frames = 0
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        encoder, options = CODECS[codec]
+        options = dict(options)
+        if crf is not None:
+            options["crf"] = str(int(crf))
+        rate = Fraction(str(rate_hz)).limit_denominator(100000)
+        options["g"] = str(max(1, round(KEYFRAME_INTERVAL_S * float(rate))))
+        self._container = av.open(str(self._tmp), "w", format="mp4")
+        self._stream = self._container.add_stream(encoder, rate=rate, options=options)
+        self._stream.width, self._stream.height = self.width, self.height
+        self._stream.pix_fmt = "yuv420p"
+        self._stream.codec_context.color_range = _FULL_RANGE
+        self._stream.codec_context.time_base = 1 / rate
+        self._chroma = np.full((self.height // 2, self.width), 128, np.uint8)
+        self._closed = False
+
+    def write(self, image: np.ndarray) -> None:
+        import av
+
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.shape[:2] != (self.height, self.width) or image.ndim not in (2, 3):
+            raise ValueError(f"frame must be uint8 {self.height}x{self.width}[x3], got {image.dtype} {image.shape}")
+        if image.ndim == 2:
+            frame = av.VideoFrame.from_ndarray(np.concatenate([image, self._chroma]), format="yuv420p")
+        else:
+            frame = av.VideoFrame.from_ndarray(image, format="rgb24").reformat(format="yuv420p")
+        frame.color_range = _FULL_RANGE
+        frame.pts = self.n_frames
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+        self.n_frames += 1
+
+    def write_all(self, images: Iterable[np.ndarray]) -> None:
+        for image in images:
+            self.write(image)
+
+    def close(self) -> None:
+        """Flush the encoder, close the file and rename it into place."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            for packet in self._stream.encode():
+                self._container.mux(packet)
+            self._container.close()
+            if self.n_frames == 0:
+                raise ValueError(f"{self.path}: no frames written")
+            os.replace(self._tmp, self.path)
+        finally:
+            self._tmp.unlink(missing_ok=True)
+
+    def abort(self) -> None:
+        """Drop the temporary file; `path` is not touched."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._container.close()
+        except Exception:  # closing a half-written stream may complain; the file goes anyway
+            pass
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> "VideoWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def write_video(path: str | os.PathLike, images: Iterable[np.ndarray], rate_hz: float,
+                codec: str = "av1", crf: int | None = None) -> int:
+    """Write all `images` as one mp4 (atomically); returns the number of frames written."""
+    it = iter(images)
+    first = next(it, None)
+    if first is None:
+        raise ValueError(f"{path}: no frames to write")
+    h, w = np.asarray(first).shape[:2]
+    with VideoWriter(path, rate_hz, w, h, codec, crf) as writer:
+        writer.write(first)
+        writer.write_all(it)
+    return writer.n_frames
