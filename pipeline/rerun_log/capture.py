@@ -1,0 +1,159 @@
+"""Capture in Rerun: the camera rig as pinholes, each video as a video asset with the
+labelled 2D detections drawn on it, the 3D markers and their reprojection errors.
+
+Entities (under `root`, default "/"):
+  world                                  view coordinates of the capture's world frame
+  world/cameras/<cam>                    camera pose in the world (static Transform3D)
+  world/cameras/<cam>/image              Pinhole (K, resolution; OpenCV axes)
+  world/cameras/<cam>/image/video        AssetVideo (static) + VideoFrameReference per frame
+  world/cameras/<cam>/image/detections   Points2D per frame, labelled by marker name
+  world/markers                          Points3D per frame, labelled, coloured by body
+  capture/reprojection_error             Scalars (F, M) px, one line per marker
+  capture/n_views                        Scalars (F, M), views used per marker
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from capture.camera import Camera, Rig
+from capture.trajectories import MarkerTrajectories
+
+from .common import (MANDIBLE_COLOR, SKULL_COLOR, capture_indexes, log_series_style, palette,
+                     ragged, rgb)
+from .recording import FRAME, TIME
+
+
+def entity(root: str, *parts: str) -> str:
+    """Join `root` and entity path parts into one path."""
+    root = root.strip("/")
+    return "/" + "/".join([p.strip("/") for p in (root, *parts) if p.strip("/")])
+
+
+def camera_entity(root: str, camera: str) -> str:
+    return entity(root, "world/cameras", camera, "image")
+
+
+def log_world(rec: rr.RecordingStream, root: str = "/", up: str = "+z") -> None:
+    """The world frame's axes: right-handed, `up` the vertical axis ("+z" or "-y", ...)."""
+    coords = {"+z": rr.ViewCoordinates.RIGHT_HAND_Z_UP, "-z": rr.ViewCoordinates.RIGHT_HAND_Z_DOWN,
+              "+y": rr.ViewCoordinates.RIGHT_HAND_Y_UP, "-y": rr.ViewCoordinates.RIGHT_HAND_Y_DOWN}[up]
+    rec.log(entity(root, "world"), coords, static=True)
+
+
+def log_camera(rec: rr.RecordingStream, camera: Camera, root: str = "/") -> None:
+    """One calibrated camera: its pose in the world and its pinhole (distortion is not drawn)."""
+    # Camera maps world to camera (x_c = R X + t); the entity holds camera-to-world.
+    rec.log(
+        entity(root, "world/cameras", camera.name),
+        rr.Transform3D(translation=camera.center, mat3x3=camera.R.T),
+        static=True,
+    )
+    rec.log(
+        camera_entity(root, camera.name),
+        rr.Pinhole(image_from_camera=camera.K, resolution=[camera.width, camera.height],
+                   camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.05),
+        static=True,
+    )
+
+
+def log_rig(rec: rr.RecordingStream, rig: Rig, root: str = "/") -> None:
+    for camera in rig:
+        log_camera(rec, camera, root)
+
+
+def log_video(rec: rr.RecordingStream, camera: str, video: str | Path, frames: np.ndarray | None = None,
+              time_s: np.ndarray | None = None, root: str = "/") -> int:
+    """The camera's mp4 as a video asset, and one frame reference per video frame.
+
+    The video stays compressed in the recording. Frame k of the video is shown at
+    `frames[k]` / `time_s[k]` (default: k and its presentation time). Returns the
+    number of video frames.
+    """
+    path = camera_entity(root, camera) + "/video"
+    asset = rr.AssetVideo(path=video)
+    rec.log(path, asset, static=True)
+    pts_ns = np.asarray(asset.read_frame_timestamps_nanos(), dtype=np.int64)
+    n = len(pts_ns)
+    if frames is None:
+        frames = np.arange(n)
+    if time_s is None:
+        time_s = (pts_ns - pts_ns[0]) * 1e-9
+    frames, time_s = np.asarray(frames)[:n], np.asarray(time_s)[:n]
+    m = min(n, len(frames))
+    rec.send_columns(path, indexes=capture_indexes(frames[:m], time_s[:m]),
+                     columns=rr.VideoFrameReference.columns_nanos(pts_ns[:m]))
+    return m
+
+
+def log_detections(rec: rr.RecordingStream, camera: str, names: Sequence[str], pixels: np.ndarray,
+                   frames: np.ndarray, time_s: np.ndarray, bodies: Sequence[str] | None = None,
+                   root: str = "/") -> None:
+    """Identified 2D detections of one camera: pixels (F, M, 2) distorted (x, y), NaN where not seen."""
+    pixels = np.asarray(pixels, dtype=float)
+    valid = np.isfinite(pixels).all(axis=-1)
+    kept, inst, counts = ragged(pixels, valid)
+    labels = np.asarray(names, dtype=object)[inst]
+    colors = _marker_colors(names, bodies)[inst]
+    rec.send_columns(
+        camera_entity(root, camera) + "/detections",
+        indexes=capture_indexes(frames, time_s),
+        columns=rr.Points2D.columns(positions=kept, labels=labels, colors=colors,
+                                    radii=np.full(len(kept), 4.0, np.float32)).partition(counts),
+    )
+    rec.log(camera_entity(root, camera) + "/detections", rr.Points2D.from_fields(show_labels=True),
+            static=True)
+
+
+def log_unidentified(rec: rr.RecordingStream, camera: str, centres: Sequence[np.ndarray],
+                     frames: np.ndarray, time_s: np.ndarray, root: str = "/") -> None:
+    """Raw blob centres of one camera before identification: one (n_f, 2) array per frame."""
+    counts = np.array([len(c) for c in centres])
+    flat = np.concatenate([np.asarray(c, float).reshape(-1, 2) for c in centres]) if len(centres) else np.zeros((0, 2))
+    rec.send_columns(
+        camera_entity(root, camera) + "/blobs",
+        indexes=capture_indexes(frames, time_s),
+        columns=rr.Points2D.columns(positions=flat, colors=np.tile(rgb((255, 255, 255), 160), (len(flat), 1)),
+                                    radii=np.full(len(flat), 2.0, np.float32)).partition(counts),
+    )
+
+
+def _marker_colors(names: Sequence[str], bodies: Sequence[str] | None) -> np.ndarray:
+    if bodies is None:
+        return np.array([rgb(c) for c in palette(len(names))])
+    return np.array([rgb(SKULL_COLOR if b == "skull" else MANDIBLE_COLOR) for b in bodies])
+
+
+def log_markers(rec: rr.RecordingStream, markers: MarkerTrajectories, bodies: Mapping[str, str] | None = None,
+                frames: np.ndarray | None = None, root: str = "/") -> None:
+    """3D markers per frame (labelled, NaN ones left out), their reprojection errors and views used.
+
+    `bodies` maps marker name to "skull"/"mandible" for the colours.
+    """
+    frames = np.arange(markers.n_frames) if frames is None else np.asarray(frames)
+    indexes = capture_indexes(frames, markers.time_s)
+    valid = np.isfinite(markers.positions).all(axis=-1)
+    kept, inst, counts = ragged(markers.positions, valid)
+    body_list = None if bodies is None else [bodies.get(n, "") for n in markers.names]
+    colors = _marker_colors(markers.names, body_list)[inst]
+    rec.send_columns(
+        entity(root, "world/markers"),
+        indexes=indexes,
+        columns=rr.Points3D.columns(positions=kept, labels=np.asarray(markers.names, dtype=object)[inst],
+                                    colors=colors, radii=np.full(len(kept), 0.003, np.float32)).partition(counts),
+    )
+    rec.log(entity(root, "world/markers"), rr.Points3D.from_fields(show_labels=True), static=True)
+    path = entity(root, "capture/reprojection_error")
+    log_series_style(rec, path, markers.names, palette(len(markers.names)))
+    rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=markers.reproj_px.astype(float)))
+    path = entity(root, "capture/n_views")
+    log_series_style(rec, path, markers.names, palette(len(markers.names)))
+    rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=markers.n_views.astype(float)))
+
+
+__all__ = ["FRAME", "TIME", "camera_entity", "entity", "log_camera", "log_detections", "log_markers",
+           "log_rig", "log_unidentified", "log_video", "log_world"]

@@ -1,0 +1,142 @@
+"""`jawlab view FILE`: open a Rerun recording in the native viewer, or say how where there is no display.
+
+Also the headless viewer used by the tests (`headless_viewer`): the real native viewer,
+rendering off-screen (software Vulkan is enough), bound to 127.0.0.1 on a free port,
+driven through `rerun.experimental.ViewerClient`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from .errors import InputError
+
+VULKAN_ICD_DIRS = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d")
+
+
+def viewer_executable() -> Path | None:
+    """The native viewer binary shipped with rerun-sdk (not its Python wrapper), or `rerun` on PATH."""
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if os.name == "nt" else "rerun")
+        if exe.is_file():
+            return exe
+    except ImportError:
+        pass
+    found = shutil.which("rerun")
+    return Path(found) if found else None
+
+
+def has_display() -> bool:
+    """Whether a window can be opened here (an X11 or Wayland display, or macOS / Windows)."""
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def software_vulkan() -> str | None:
+    """Why no Vulkan driver can render here, or None when one is installed (ICD file present)."""
+    if sys.platform != "linux":
+        return None
+    for d in VULKAN_ICD_DIRS:
+        if Path(d).is_dir() and any(Path(d).glob("*.json")):
+            return None
+    return ("no Vulkan driver installed (no ICD file in /usr/share/vulkan/icd.d): "
+            "on Debian/Ubuntu `apt-get install -y mesa-vulkan-drivers` gives a software one")
+
+
+def check_recording(path: Path) -> None:
+    """Raise InputError unless `path` is a complete .rrd file (with its footer)."""
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    import rerun.chunk as rrc
+
+    try:
+        rrc.RrdReader(str(path)).recordings()
+    except Exception as exc:  # the reader raises several types on a bad file
+        raise InputError(f"{path}: not a complete Rerun recording ({exc})") from None
+
+
+def run(args) -> int:
+    path = Path(args.file)
+    check_recording(path)
+    exe = viewer_executable()
+    if exe is None:
+        raise InputError("the Rerun viewer is not installed (pip install rerun-sdk)")
+    if not has_display():
+        print(
+            f"No display here (DISPLAY / WAYLAND_DISPLAY unset), so no viewer window can open.\n"
+            f"Copy {path} to a machine with a display and run `rerun {path.name}` there "
+            f"(pip install rerun-sdk==0.41.*), or open it in the web viewer at https://rerun.io/viewer.\n"
+            f"A screenshot without a display: rerun {path} --headless --bind 127.0.0.1 "
+            f"--screenshot-to shot.png --window-size 1280x720"
+        )
+        return 0
+    # The viewer runs on its own; this command returns once it has started.
+    subprocess.Popen([str(exe), str(path)], start_new_session=True)
+    print(f"Opened {path} in the Rerun viewer.")
+    return 0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def headless_viewer(timeout_s: float = 30.0, window_size: str = "1280x720") -> Iterator[object]:
+    """A headless native viewer on 127.0.0.1, yielded as a connected `ViewerClient`; stopped after.
+
+    Raises RuntimeError when no viewer binary or graphics adapter is available.
+    """
+    from rerun.experimental import ViewerClient
+
+    exe = viewer_executable()
+    if exe is None:
+        raise RuntimeError("no Rerun viewer binary")
+    port = free_port()
+    env = dict(os.environ, RUST_LOG=os.environ.get("RUST_LOG", "warn"))
+    log = tempfile.TemporaryFile()  # not a pipe: a full pipe would block the viewer
+    proc = subprocess.Popen(
+        [str(exe), "--headless", "--bind", "127.0.0.1", "--port", str(port), "--hide-welcome-screen",
+         "--window-size", window_size, "--threads", "2"],
+        stdout=log, stderr=log, env=env,
+    )
+    try:
+        client = None
+        deadline = time.monotonic() + timeout_s
+        while client is None:
+            if proc.poll() is not None:
+                log.seek(0)
+                err = log.read().decode(errors="replace")
+                raise RuntimeError(f"the headless viewer exited ({proc.returncode}): {err.strip()[-500:]}")
+            try:
+                with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                    pass
+                client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+                client.get_state()
+            except Exception:
+                client = None
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the headless viewer did not answer") from None
+                time.sleep(0.1)
+        yield client
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
