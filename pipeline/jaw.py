@@ -1,0 +1,200 @@
+"""Jaw kinematics: the skull frame {H} and the mandible frame {M} from their markers, and
+the mandible's 6 DOF relative to the skull, from the rest pose (paper Table III).
+
+Frames. Both {H} and {M} are jawlab's anatomical frame (x anterior, y left, z superior,
+DESIGN.md) carried by their bone: at rest, with the mouth closed, they coincide, as in
+the jaw model where one frame serves skull and mandible. They are tied to the anatomy
+through the marker set's nominal positions (data/markers.toml).
+
+Templates (how the rest segment defines them). A real subject's markers sit off their
+nominal positions by millimetres, so the nominal positions are not used as the bodies'
+templates directly (a template that does not match the markers would bend every fit).
+Instead:
+1. during the rest segment the head may move but the jaw is closed, so all markers
+   form one rigid body: their mean shape over the rest frames (generalised Procrustes,
+   `rigid.mean_shape`) is the subject's own marker geometry;
+2. one least-squares rigid fit of the nominal positions onto that shape (all markers,
+   skull and mandible together) places the anatomical frame in it;
+3. each body's template is its markers' part of the shape, expressed in that frame.
+So the fits use the subject's real marker geometry, the anatomical frame is the best
+match of the nominal layout (its error is the markers' placement error averaged over
+all of them, reported as `anatomy_rms_m`), and at rest {M} = {H} exactly: the jaw pose
+is zero there by construction, not by subtracting a measured rest pose.
+
+Jaw pose. With {H} and {M} fitted in the world every frame (R_H, t_H), (R_M, t_M), the
+mandible in the skull frame is R = R_H^T R_M, t = R_H^T (t_M - t_H). The pose reported
+is [x, y, z, rx, ry, rz]: the displacement of the reference point p (the lower incisor)
+from rest, R p + t - p, in the skull frame, and the rotation from rest as extrinsic
+x-y-z Euler angles, R = Rz(rz) Ry(ry) Rx(rx) (scipy `from_euler("xyz")`), metres and
+radians. The frame is right-handed, so opening the mouth (incisor down and back) is a
+positive rotation about y; the paper's Table III gives opening as -14 deg: its sign
+about y is the opposite (see `CONVENTION`).
+
+A frame where either body has fewer than three markers (after gap filling) has no pose:
+NaN, reported by `missing_stretches`, never made up.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from capture.markerset import MarkerSet
+
+from . import rigid
+from .errors import InputError
+
+#: The convention, as written into the output files' metadata.
+CONVENTION = (
+    "mandible pose relative to the skull, from the rest (closed-mouth) pose; skull frame {H} and "
+    "mandible frame {M} are jawlab's anatomical frame (x anterior, y left, z superior, right-handed) "
+    "carried by each bone, coincident at rest; x_mm, y_mm, z_mm: displacement of the reference point "
+    "({reference}) in {{H}}; rx_deg, ry_deg, rz_deg: extrinsic x-y-z Euler angles of the rotation from "
+    "rest, R = Rz(rz) Ry(ry) Rx(rx) (scipy Rotation.from_euler('xyz')); opening the mouth is a positive "
+    "rotation about y, the opposite sign of the paper's Table III (opening -14 deg)"
+)
+
+POSE_COLUMNS = ("x", "y", "z", "rx", "ry", "rz")
+
+
+@dataclass(frozen=True)
+class BodyTemplates:
+    """Each body's markers in the anatomical frame (m), from the rest segment.
+
+    skull / mandible: (K, 3) templates, in the order of skull_names / mandible_names;
+    anatomy_rms_m: RMS distance between the nominal positions and the subject's markers
+    after the best rigid fit (how far this subject's markers sit off the nominal layout);
+    rest_frames: number of rest frames used.
+    """
+
+    skull_names: tuple[str, ...]
+    skull: np.ndarray
+    mandible_names: tuple[str, ...]
+    mandible: np.ndarray
+    anatomy_rms_m: float
+    rest_frames: int
+
+
+@dataclass
+class BodyPoses:
+    """World poses of {H} and {M} per frame and their fit residuals.
+
+    skull_R, mandible_R: (F, 3, 3); skull_t, mandible_t: (F, 3) m, such that a point q in
+    the body frame sits at R q + t in the capture's world; NaN where the body could not
+    be fitted. skull_rms_m, mandible_rms_m: (F,) RMS marker residual of each fit, m.
+    """
+
+    skull_R: np.ndarray
+    skull_t: np.ndarray
+    mandible_R: np.ndarray
+    mandible_t: np.ndarray
+    skull_rms_m: np.ndarray
+    mandible_rms_m: np.ndarray
+
+
+def check_markers(names: Sequence[str], marker_set: MarkerSet, source: str) -> list[int]:
+    """Indices into `names` of the marker set's markers, in the marker set's order.
+
+    Raises InputError naming `source` when a marker of the set is absent.
+    """
+    absent = [n for n in marker_set.names if n not in names]
+    if absent:
+        raise InputError(f"{source}: has no marker{'s' if len(absent) > 1 else ''} {', '.join(absent)} "
+                         f"of the marker set (it has {', '.join(names) or 'none'})")
+    return [list(names).index(n) for n in marker_set.names]
+
+
+def rest_mask(time_s: np.ndarray, start_s: float, duration_s: float) -> np.ndarray:
+    """(F,) True for the frames of the rest segment [start_s, start_s + duration_s)."""
+    t = np.asarray(time_s, dtype=float) - float(np.asarray(time_s)[0])
+    return (t >= start_s) & (t < start_s + duration_s)
+
+
+def body_templates(positions: np.ndarray, marker_set: MarkerSet, rest: np.ndarray,
+                   source: str = "recording") -> BodyTemplates:
+    """The bodies' templates from the rest segment (see the module docstring).
+
+    positions: (F, M, 3) m, markers in the marker set's order; rest: (F,) bool mask.
+    Raises InputError when the rest segment lacks a marker or is too short.
+    """
+    x = np.asarray(positions, dtype=float)[np.asarray(rest, dtype=bool)]
+    if x.shape[0] < 1:
+        raise InputError(f"{source}: the rest segment has no frames")
+    seen = ~np.isnan(x).any(axis=-1)
+    never = [n for n, s in zip(marker_set.names, seen.any(axis=0)) if not s]
+    if never:
+        raise InputError(f"{source}: marker{'s' if len(never) > 1 else ''} {', '.join(never)} "
+                         f"not seen in the rest segment ({x.shape[0]} frames): no template for its body")
+    shape = rigid.mean_shape(x)
+    R, t = rigid.kabsch(marker_set.positions, shape[None])
+    if np.isnan(R).any():
+        raise InputError(f"{source}: the rest segment's markers cannot be fitted to the marker set")
+    template = (shape - t[0]) @ R[0]  # R^T (q - t): the shape in the anatomical frame
+    anatomy_rms = float(np.sqrt(np.mean(np.sum((template - marker_set.positions) ** 2, axis=1))))
+    skull, mandible = marker_set.index("skull"), marker_set.index("mandible")
+    return BodyTemplates(
+        tuple(marker_set.names[i] for i in skull), template[skull],
+        tuple(marker_set.names[i] for i in mandible), template[mandible],
+        anatomy_rms, int(x.shape[0]),
+    )
+
+
+def body_poses(positions: np.ndarray, marker_set: MarkerSet, templates: BodyTemplates,
+               weights: np.ndarray | None = None) -> BodyPoses:
+    """Fit {H} and {M} to their markers in every frame (batched Kabsch).
+
+    positions: (F, M, 3) m in the marker set's order, NaN gaps; weights: optional (F, M).
+    """
+    x = np.asarray(positions, dtype=float)
+    out = {}
+    for body, template in (("skull", templates.skull), ("mandible", templates.mandible)):
+        idx = marker_set.index(body)
+        w = None if weights is None else np.asarray(weights)[:, idx]
+        R, t = rigid.kabsch(template, x[:, idx], w)
+        out[body] = (R, t, rigid.rms_residual(template, x[:, idx], R, t))
+    return BodyPoses(out["skull"][0], out["skull"][1], out["mandible"][0], out["mandible"][1],
+                     out["skull"][2], out["mandible"][2])
+
+
+def relative_transform(poses: BodyPoses) -> tuple[np.ndarray, np.ndarray]:
+    """The mandible in the skull frame: R (F, 3, 3) = R_H^T R_M, t (F, 3) = R_H^T (t_M - t_H)."""
+    RH_T = poses.skull_R.transpose(0, 2, 1)
+    return RH_T @ poses.mandible_R, np.einsum("fij,fj->fi", RH_T, poses.mandible_t - poses.skull_t)
+
+
+def jaw_pose(R: np.ndarray, t: np.ndarray, reference_point: np.ndarray) -> np.ndarray:
+    """(F, 6) [x, y, z, rx, ry, rz] (m, rad) from the mandible's transform in the skull frame.
+
+    Translation: the reference point's displacement R p + t - p; rotation: extrinsic x-y-z
+    Euler angles of R. NaN rows where R or t is NaN.
+    """
+    p = np.asarray(reference_point, dtype=float)
+    pose = np.full((R.shape[0], 6), np.nan)
+    ok = np.isfinite(R).all(axis=(1, 2)) & np.isfinite(t).all(axis=1)
+    pose[ok, :3] = np.einsum("fij,j->fi", R[ok], p) + t[ok] - p
+    if ok.any():
+        pose[ok, 3:] = Rotation.from_matrix(R[ok]).as_euler("xyz")
+    return pose
+
+
+def pose_to_transform(pose: np.ndarray, reference_point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of `jaw_pose`: (F, 6) pose -> R (F, 3, 3), t (F, 3) of {M} in {H}; NaN rows stay NaN."""
+    pose = np.atleast_2d(np.asarray(pose, dtype=float))
+    p = np.asarray(reference_point, dtype=float)
+    R = np.full((pose.shape[0], 3, 3), np.nan)
+    ok = np.isfinite(pose).all(axis=1)
+    if ok.any():
+        R[ok] = Rotation.from_euler("xyz", pose[ok, 3:]).as_matrix()
+    t = pose[:, :3] + p - np.einsum("fij,j->fi", R, p)
+    return R, t
+
+
+def missing_stretches(pose: np.ndarray, time_s: np.ndarray) -> list[tuple[float, float, int]]:
+    """Stretches where the pose is NaN: (first time s, last time s, frames)."""
+    from .gaps import gap_runs
+
+    bad = np.isnan(np.asarray(pose)).any(axis=1)
+    return [(float(time_s[a]), float(time_s[b - 1]), b - a) for a, b in gap_runs(bad)]
