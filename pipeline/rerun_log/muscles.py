@@ -57,6 +57,7 @@ def log_muscles(rec: rr.RecordingStream, names: Sequence[str], endpoints: np.nda
             radii=np.full(len(rows), 0.0012, np.float32),
         ).partition(valid.sum(axis=1)),
     )
+    rec.log(entity(root, "world/muscles"), rr.LineStrips3D.from_fields(show_labels=False), static=True)
     colors = palette(n_muscles)
     log_series_style(rec, entity(root, "muscles/length"), names, colors)
     rec.send_columns(entity(root, "muscles/length"), indexes=indexes,

@@ -114,7 +114,7 @@ def log_workspace(rec: rr.RecordingStream, workspace: pd.DataFrame, reference_po
         rec.log(entity(root, "world/skull/workspace"),
                 rr.Boxes3D(centers=[centre], half_sizes=[0.5 * (hi[:3] - lo[:3]) * 1e-3],
                            colors=[rgb((255, 220, 80), 255)], radii=[0.0003],
-                           labels=["workspace of the reference point"]), static=True)
+                           labels=["workspace"]), static=True)
     rec.log(entity(root, table_path), rr.TextDocument(workspace_markdown(workspace, paper, title),
                                                       media_type=rr.MediaType.MARKDOWN), static=True)
 
