@@ -94,3 +94,27 @@ def test_unreadable_files(tmp_path):
     bad.write_text("[base\nradius_m = ")
     with pytest.raises(InputError, match="not valid TOML"):
         load_robot(bad)
+
+
+def test_jawlab_robot_reports_coverage(capsys):
+    from pipeline.cli import main
+
+    assert main(["robot"]) == 0
+    out = capsys.readouterr().out
+    assert "home leg lengths 121.45 mm" in out
+    # DESIGN.md: the 64 corners need 0.079-0.148 m; the sampled faces lie between the corners.
+    assert "leg lengths 78.9-148.0 mm" in out
+    assert out.count("COVERED") == 2 and "NOT COVERED" not in out
+
+
+def test_jawlab_robot_says_when_a_robot_does_not_cover(tmp_path, capsys):
+    from pipeline.cli import main
+
+    short = _variant(tmp_path, r"^stroke_max_m = 0\.155", "stroke_max_m = 0.145")
+    assert main(["robot", "--robot", str(short)]) == 0
+    out = capsys.readouterr().out
+    assert "NOT COVERED" in out and "to the stroke maximum" in out
+    missing = _variant(tmp_path, r"^mass_kg = 0\.5 .*$", "")
+    assert main(["robot", "--robot", str(missing)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"jawlab robot: error: {missing}: missing value 'platform.mass_kg'"
