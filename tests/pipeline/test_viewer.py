@@ -1,0 +1,232 @@
+"""The real native Rerun viewer opens our recordings headless and draws them.
+
+The viewer runs off-screen on Mesa's software Vulkan (Debian `mesa-vulkan-drivers`;
+`.ci/run` installs it). A screenshot at a time in the middle of the recording is checked
+from its pixels: the 3D view shows the bones, a time series shows its lines across the
+plot, and the camera view shows the video frame of that time (matched against the frame
+decoded independently with PyAV), not a blank or loading screen.
+Skipped, with the reason, where no software Vulkan driver is installed.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+import rerun as rr
+
+from pipeline.view import headless_viewer, software_vulkan
+
+F, FPS, W, H = 60, 30.0, 320, 240
+
+
+@pytest.fixture(scope="module")
+def viewer():
+    reason = software_vulkan()
+    if reason:
+        pytest.skip(reason)
+    try:
+        with headless_viewer() as client:
+            yield client
+    except RuntimeError as exc:
+        if "adapter" in str(exc) or "exited" in str(exc):
+            pytest.skip(f"the headless viewer cannot render here: {exc}")
+        raise
+
+
+# ---- pixels -------------------------------------------------------------------------
+
+def decode_png(png: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1].copy()
+
+
+def frame_at(video: Path, t: float) -> np.ndarray:
+    """The RGB frame of `video` shown at time t (the last one starting at or before t)."""
+    shown = None
+    with av.open(str(video)) as c:
+        for frame in c.decode(video=0):
+            if frame.time is not None and frame.time <= t + 1e-6:
+                shown = frame.to_ndarray(format="rgb24")
+    return shown
+
+
+def video_match(view: np.ndarray, frame: np.ndarray) -> float:
+    """Best normalised cross-correlation of the frame, scaled to fit, anywhere in the view."""
+    g = cv2.cvtColor(view, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    f = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    fit = min(g.shape[0] / f.shape[0], g.shape[1] / f.shape[1])
+    best = -1.0
+    for s in np.linspace(0.6, 1.0, 41) * fit:
+        tpl = cv2.resize(f, (max(8, int(f.shape[1] * s)), max(8, int(f.shape[0] * s))), interpolation=cv2.INTER_AREA)
+        if tpl.shape[0] > g.shape[0] or tpl.shape[1] > g.shape[1]:
+            continue
+        best = max(best, float(cv2.matchTemplate(g, tpl, cv2.TM_CCOEFF_NORMED).max()))
+    return best
+
+
+def colour_span(img: np.ndarray, colours, tol: float = 45.0) -> tuple[int, float]:
+    """Pixels within `tol` of any colour, and the fraction of the image's columns they cover."""
+    d = np.min([np.linalg.norm(img[..., :3].astype(float) - np.array(c, float), axis=-1) for c in colours], axis=0)
+    hit = d < tol
+    return int(hit.sum()), float(hit.any(axis=0).mean())
+
+
+def bone_pixels(img: np.ndarray) -> float:
+    """Fraction of pixels with the shaded bone colour (warm light grey)."""
+    rgb = img[..., :3].astype(int)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return float(((r > 70) & (r >= g) & (g >= b) & (r - b > 8) & (r - b < 70)).mean())
+
+
+def not_blank(img: np.ndarray) -> float:
+    """Fraction of pixels that differ from the most common colour by more than 30."""
+    flat = img[..., :3].reshape(-1, 3).astype(int)
+    values, counts = np.unique(flat // 8, axis=0, return_counts=True)
+    bg = values[np.argmax(counts)] * 8 + 4
+    return float((np.abs(flat - bg).max(axis=1) > 30).mean())
+
+
+def open_and_wait(client, path: Path, timeout_s: float = 30.0):
+    client.open(str(path))
+    deadline = time.monotonic() + timeout_s
+    while True:
+        state = client.get_state()
+        if not state.loading and state.views:
+            return state
+        if time.monotonic() > deadline:
+            raise AssertionError(f"the viewer still loads {path} after {timeout_s} s: {state.loading}")
+        time.sleep(0.1)
+
+
+def screenshots(client, names, timeline: str, seconds: float) -> dict[str, np.ndarray]:
+    """Screenshots of the visible views called `names`, with the time cursor at `seconds`."""
+    client.set_time(timeline, duration=seconds, play_state="paused")
+    state = client.get_state()
+    shots = {}
+    for name in names:
+        for view in (v for v in state.views if v.name == name):
+            try:
+                shots[name] = decode_png(client.take_screenshot(view.view_id))
+                break
+            except ConnectionError:  # that view is on a tab not shown
+                continue
+        assert name in shots, f"no visible view called {name!r}: {[v.name for v in state.views]}"
+    return shots
+
+
+# ---- a recording with a structured video ----------------------------------------------
+
+def _structured_video(path: Path) -> None:
+    """A gradient background with a bright square that crosses the frame: easy to recognise."""
+    yy, xx = np.mgrid[0:H, 0:W]
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libsvtav1", rate=int(FPS))
+        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+        for k in range(F):
+            img = np.stack([40 + 100 * xx / W, 40 + 80 * yy / H, np.full_like(xx, 60.0)], -1)
+            x0 = int(10 + (W - 70) * k / (F - 1))
+            img[90:150, x0:x0 + 60] = (250, 240, 80)
+            for p in s.encode(av.VideoFrame.from_ndarray(img.astype(np.uint8), format="rgb24")):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+
+
+@pytest.fixture(scope="module")
+def small_recording(tmp_path_factory, data_dir):
+    from scipy.spatial.transform import Rotation
+
+    from capture.camera import Camera
+    from pipeline.rerun_log import blueprint as bp
+    from pipeline.rerun_log import capture as cap
+    from pipeline.rerun_log import reconstruction as recon
+    from pipeline.rerun_log.meshes import load_body_meshes
+    from pipeline.rerun_log.recording import recording
+
+    rr.set_strict_mode(True)
+    out = tmp_path_factory.mktemp("viewer")
+    video = out / "cam0.mp4"
+    _structured_video(video)
+    t = np.arange(F) / FPS
+    opening = np.radians(10) * 0.5 * (1 - np.cos(2 * np.pi * t))
+    Rs = np.broadcast_to(np.eye(3), (F, 3, 3))
+    ts = np.zeros((F, 3))
+    Rm = Rotation.from_euler("y", opening[:, None]).as_matrix()
+    tm = np.array([-0.031, 0, 0.08]) - Rm @ np.array([-0.031, 0, 0.08])
+    cam = Camera("cam0", W, H, [[300, 0, W / 2], [0, 300, H / 2], [0, 0, 1]],
+                 R=[[0, -1, 0], [0, 0, -1], [1, 0, 0]], t=[0.0, 0.06, 0.5])
+    jaw = pd.DataFrame({"time_s": t, "x_mm": -3 * np.sin(np.pi * t) ** 2, "y_mm": np.sin(2 * np.pi * t),
+                        "z_mm": -20 * opening / opening.max(), "rx_deg": 0.0, "ry_deg": np.degrees(opening),
+                        "rz_deg": 0.0})
+    path = out / "small.rrd"
+    eye = bp.eye_on_head(np.array(Rs), ts, np.array([0.0, 0.0, 0.07]))
+    with recording(path, bp.process_blueprint(["cam0"], eye)) as rec:
+        cap.log_world(rec)
+        cap.log_camera(rec, cam)
+        cap.log_video(rec, "cam0", video, np.arange(F), t)
+        recon.log_body_pose(rec, "skull", Rs, ts, np.arange(F), t)
+        recon.log_body_pose(rec, "mandible", Rm, tm, np.arange(F), t)
+        for body, meshes in load_body_meshes().items():
+            recon.log_meshes(rec, body, meshes)
+        recon.log_jaw_pose(rec, jaw, jaw)
+    return path, video
+
+
+def check_views(client, timeline: str, seconds: float, checks: dict, tries: int = 20) -> dict[str, str]:
+    """Screenshot the named views until every check passes (the viewer decodes video and loads
+    chunks in the background, so the first frames may still be empty); return the failures."""
+    failures = {}
+    for _ in range(tries):
+        shots = screenshots(client, list(checks), timeline, seconds)
+        failures = {name: msg for name, check in checks.items() if (msg := check(shots[name]))}
+        if not failures:
+            return {}
+        time.sleep(0.3)
+    return failures
+
+
+def bones_check(img) -> str:
+    frac = bone_pixels(img)
+    return "" if frac > 0.02 else f"no bones drawn in the 3D view ({frac:.1%} bone pixels)"
+
+
+def series_check(colours):
+    def check(img) -> str:
+        n, span = colour_span(img, colours)
+        return "" if n > 200 and span > 0.6 else f"lines not drawn ({n} px over {span:.0%} of the width)"
+    return check
+
+
+def video_check(video: Path, seconds: float, other: float):
+    right_frame, wrong_frame = frame_at(video, seconds), frame_at(video, other)
+
+    def check(img) -> str:
+        right, wrong = video_match(img, right_frame), video_match(img, wrong_frame)
+        if right < 0.8:
+            return f"the video frame is not shown (correlation {right:.2f})"
+        if right < wrong + 0.05:
+            return f"the frame shown is not the one at {seconds} s ({right:.2f} vs {wrong:.2f} at {other} s)"
+        return ""
+    return check
+
+
+JAW_COLOURS = [(220, 50, 50), (50, 170, 50), (50, 90, 220)]
+
+
+def test_viewer_draws_3d_series_and_video(viewer, small_recording):
+    path, video = small_recording
+    open_and_wait(viewer, path)
+    failures = check_views(viewer, "time", 1.0, {
+        "3D": bones_check,
+        "jaw translation (mm)": series_check(JAW_COLOURS),
+        "camera cam0": video_check(video, 1.0, 0.0),
+    })
+    assert not failures, failures
+    # The checks can fail: the frame of another time is told apart from the one shown.
+    wrong = check_views(viewer, "time", 1.0, {"camera cam0": video_check(video, 0.0, 1.0)}, tries=1)
+    assert "camera cam0" in wrong
