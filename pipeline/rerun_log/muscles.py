@@ -2,9 +2,10 @@
 with the mandible and is coloured by its length change, and its length over time.
 
 Entities (under `root`):
-  world/muscles                LineStrips3D per frame (one strip per muscle), labelled
-  muscles/length               Scalars (F, K) mm, one line per muscle
-  muscles/length_change        Scalars (F, K) percent of the rest length
+  world/muscles                LineStrips3D per frame (one strip per line: a muscle or a part of one)
+  muscles/lines/length         Scalars (F, P) mm, the length of each line drawn
+  muscles/length               Scalars (F, K) mm, one line per muscle (a muscle = mean of its parts)
+  muscles/length_change        Scalars (F, K) percent of the rest length (its first length)
 """
 
 from __future__ import annotations
@@ -28,21 +29,25 @@ def muscle_endpoints(origins: np.ndarray, insertions: np.ndarray, skull_R: np.nd
     return np.stack([o, i], axis=2)
 
 
-def log_muscles(rec: rr.RecordingStream, names: Sequence[str], endpoints: np.ndarray, lengths_mm: np.ndarray,
-                frames: np.ndarray, time_s: np.ndarray, rest_mm: np.ndarray | None = None,
-                root: str = "/") -> None:
-    """K muscles over F frames: endpoints (F, K, 2, 3) m in the world, lengths (F, K) mm.
+def _rest(lengths_mm: np.ndarray) -> np.ndarray:
+    """Each column's first finite value (the rest length, the recording starting at rest)."""
+    return np.array([col[np.isfinite(col)][0] if np.isfinite(col).any() else np.nan for col in lengths_mm.T])
 
-    The colour is the change from `rest_mm` (default: the first frame with a length),
-    red lengthening and blue shortening, full colour at the largest change seen.
+
+def log_muscle_lines(rec: rr.RecordingStream, names: Sequence[str], endpoints: np.ndarray, lengths_mm: np.ndarray,
+                     frames: np.ndarray, time_s: np.ndarray, rest_mm: np.ndarray | None = None,
+                     root: str = "/") -> None:
+    """K muscle lines over F frames: endpoints (F, K, 2, 3) m in the world (origin, insertion),
+    their lengths (F, K) mm.
+
+    The colour is each line's change from `rest_mm` (default: its first length), red
+    lengthening and blue shortening, full colour at the largest change of any line.
+    Their lengths are also logged, at `muscles/lines/length`.
     """
     lengths_mm = np.asarray(lengths_mm, dtype=float)
-    if rest_mm is None:
-        rest_mm = np.array([col[np.isfinite(col)][0] if np.isfinite(col).any() else np.nan
-                            for col in lengths_mm.T])
+    rest_mm = _rest(lengths_mm) if rest_mm is None else np.asarray(rest_mm, dtype=float)
     change_pct = 100.0 * (lengths_mm - rest_mm) / rest_mm
     scale = float(np.nanmax(np.abs(change_pct))) if np.isfinite(change_pct).any() else 1.0
-    n_frames, n_muscles = lengths_mm.shape
     indexes = capture_indexes(frames, time_s)
     endpoints = np.asarray(endpoints, dtype=float)
     valid = np.isfinite(endpoints).all(axis=(2, 3))
@@ -58,10 +63,25 @@ def log_muscles(rec: rr.RecordingStream, names: Sequence[str], endpoints: np.nda
         ).partition(valid.sum(axis=1)),
     )
     rec.log(entity(root, "world/muscles"), rr.LineStrips3D.from_fields(show_labels=False), static=True)
-    colors = palette(n_muscles)
-    log_series_style(rec, entity(root, "muscles/length"), names, colors)
-    rec.send_columns(entity(root, "muscles/length"), indexes=indexes,
-                     columns=rr.Scalars.columns(scalars=lengths_mm))
-    log_series_style(rec, entity(root, "muscles/length_change"), names, colors)
-    rec.send_columns(entity(root, "muscles/length_change"), indexes=indexes,
-                     columns=rr.Scalars.columns(scalars=change_pct))
+    path = entity(root, "muscles/lines/length")
+    log_series_style(rec, path, names, palette(len(names)))
+    rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=lengths_mm))
+
+
+def log_muscle_lengths(rec: rr.RecordingStream, names: Sequence[str], lengths_mm: np.ndarray,
+                       frames: np.ndarray, time_s: np.ndarray, root: str = "/") -> None:
+    """K muscles' lengths (F, K) mm over time, and their change in percent of the rest length."""
+    lengths_mm = np.asarray(lengths_mm, dtype=float)
+    change_pct = 100.0 * (lengths_mm - _rest(lengths_mm)) / _rest(lengths_mm)
+    indexes = capture_indexes(frames, time_s)
+    colors = palette(len(names))
+    for path, values in (("muscles/length", lengths_mm), ("muscles/length_change", change_pct)):
+        log_series_style(rec, entity(root, path), names, colors)
+        rec.send_columns(entity(root, path), indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+
+
+def log_muscles(rec: rr.RecordingStream, names: Sequence[str], endpoints: np.ndarray, lengths_mm: np.ndarray,
+                frames: np.ndarray, time_s: np.ndarray, root: str = "/") -> None:
+    """Muscles that are single lines: their lines and their lengths (see the two functions above)."""
+    log_muscle_lines(rec, names, endpoints, lengths_mm, frames, time_s, root=root)
+    log_muscle_lengths(rec, names, lengths_mm, frames, time_s, root=root)

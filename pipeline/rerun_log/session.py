@@ -1,0 +1,128 @@
+"""One processed session in Rerun: capture, reconstruction, muscles, workspace, notes.
+
+`SessionLog` gathers what `jawlab process` produced for one session (plain arrays and
+tables, no Rerun); `log_session` turns it into entities under a root (see the capture,
+reconstruction and muscles modules for the entity layout); `write_process_recording`
+writes process.rrd with its default blueprint.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import rerun as rr
+
+from capture.camera import Rig
+from capture.trajectories import MarkerTrajectories
+
+from . import blueprint as bp
+from . import capture as cap
+from . import muscles as mus
+from . import reconstruction as recon
+from .meshes import load_body_meshes
+from .recording import recording
+
+
+@dataclass
+class SessionLog:
+    """What one processed session shows in the viewer.
+
+    markers: the 3D markers (F frames, marker-set order); bodies: marker name -> body.
+    rig / videos / pixels: the cameras, each camera's mp4, and the identified 2D detections
+    (F, C, M, 2) distorted px in rig order (all None for a C3D input).
+    skull_R, skull_t, mandible_R, mandible_t: (F, 3, 3), (F, 3) world poses of {H}, {M}.
+    jaw_raw, jaw_filtered: jaw_pose_raw / jaw_pose tables (time_s, x_mm ... rz_deg).
+    workspace: Table III layout (rows min, max); reference_point: (3,) m in {H}.
+    muscle_names, muscle_lengths_mm (F, K): the muscles; part_names, part_origins (P, 3) in {H},
+    part_insertions (P, 3) in {M}, part_lengths_mm (F, P): the lines drawn.
+    notes: markdown shown beside the workspace (settings, warnings).
+    """
+
+    name: str
+    markers: MarkerTrajectories
+    bodies: Mapping[str, str]
+    skull_R: np.ndarray
+    skull_t: np.ndarray
+    mandible_R: np.ndarray
+    mandible_t: np.ndarray
+    jaw_raw: pd.DataFrame
+    jaw_filtered: pd.DataFrame
+    workspace: pd.DataFrame
+    reference_point: np.ndarray
+    rig: Rig | None = None
+    videos: Mapping[str, Path] = field(default_factory=dict)
+    pixels: np.ndarray | None = None
+    muscle_names: Sequence[str] = ()
+    muscle_lengths_mm: np.ndarray | None = None
+    part_names: Sequence[str] = ()
+    part_origins: np.ndarray | None = None
+    part_insertions: np.ndarray | None = None
+    part_lengths_mm: np.ndarray | None = None
+    notes: str = ""
+
+    @property
+    def frames(self) -> np.ndarray:
+        return np.arange(self.markers.n_frames)
+
+    @property
+    def time_s(self) -> np.ndarray:
+        return self.markers.time_s
+
+    @property
+    def camera_names(self) -> list[str]:
+        return [] if self.rig is None else self.rig.names
+
+    def eye(self) -> bp.Eye:
+        seen = self.markers.positions[np.isfinite(self.markers.positions).all(axis=-1)]
+        target = seen.mean(axis=0) if len(seen) else np.zeros(3)
+        return bp.eye_on_head(self.skull_R, self.skull_t, target)
+
+
+def log_session(rec: rr.RecordingStream, s: SessionLog, root: str = "/") -> None:
+    """Every entity of one session under `root`."""
+    frames, t = s.frames, s.time_s
+    cap.log_world(rec, root)
+    if s.rig is not None:
+        cap.log_rig(rec, s.rig, root)
+        for c, camera in enumerate(s.rig):
+            if camera.name in s.videos:
+                cap.log_video(rec, camera.name, s.videos[camera.name], frames, t, root)
+            if s.pixels is not None:
+                cap.log_detections(rec, camera.name, s.markers.names, s.pixels[:, c], frames, t,
+                                   [s.bodies.get(n, "") for n in s.markers.names], root)
+    cap.log_markers(rec, s.markers, s.bodies, frames, root)
+    recon.log_body_pose(rec, "skull", s.skull_R, s.skull_t, frames, t, root)
+    recon.log_body_pose(rec, "mandible", s.mandible_R, s.mandible_t, frames, t, root)
+    for body, meshes in load_body_meshes().items():
+        recon.log_meshes(rec, body, meshes, root)
+    recon.log_jaw_pose(rec, s.jaw_raw, s.jaw_filtered, _frames_of(s.jaw_raw, t), root)
+    recon.log_reference_point(rec, s.reference_point, s.jaw_filtered, _frames_of(s.jaw_filtered, t), root)
+    recon.log_workspace(rec, s.workspace, s.reference_point, title=f"Workspace {s.name}", root=root)
+    if s.notes:
+        recon.log_text(rec, "workspace/notes", s.notes, root)
+    if s.part_origins is not None and s.part_lengths_mm is not None:
+        endpoints = mus.muscle_endpoints(s.part_origins, s.part_insertions, s.skull_R, s.skull_t,
+                                         s.mandible_R, s.mandible_t)
+        mus.log_muscle_lines(rec, s.part_names, endpoints, s.part_lengths_mm, frames, t, root=root)
+    if s.muscle_lengths_mm is not None:
+        mus.log_muscle_lengths(rec, s.muscle_names, s.muscle_lengths_mm, frames, t, root=root)
+
+
+def _frames_of(table: pd.DataFrame, time_s: np.ndarray) -> np.ndarray:
+    """Frame index of each row of a per-frame table (its time matched to the markers' time)."""
+    if len(table) == len(time_s):
+        return np.arange(len(table))
+    return np.searchsorted(time_s, table["time_s"].to_numpy() - 1e-9)
+
+
+def write_process_recording(path: str | os.PathLike, s: SessionLog) -> Path:
+    """process.rrd for one session, complete or absent (see recording.py)."""
+    path = Path(path)
+    with recording(path, bp.process_blueprint(s.camera_names, s.eye()), name=f"jawlab process {s.name}") as rec:
+        log_session(rec, s)
+    return path
