@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import skew
+from .kinematics import cross, skew
 from .robot import Robot
 
 
@@ -49,7 +49,8 @@ class LegMotion:
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("...i,...i->...", a, b)[..., None]
+    """Dot product over the last axis, kept as a trailing axis of 1 (broadcasting)."""
+    return (a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2])[..., None]
 
 
 def _as_arrays(p, R, *vectors):
@@ -68,18 +69,18 @@ def leg_motion(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray, tw
     legs = p[:, None, :] + r - robot.base_points
     q = np.linalg.norm(legs, axis=-1)[..., None]
     n = legs / q
-    vs = v + np.cross(w, r)  # velocity of the S-joint centre
+    vs = v + cross(w, r)  # velocity of the S-joint centre
     qd = _dot(n, vs)
     nd = (vs - qd * n) / q
-    acc = vd + np.cross(wd, r) + np.cross(w, np.cross(w, r))
+    acc = vd + cross(wd, r) + cross(w, cross(w, r))
     qdd = _dot(n, acc) + q * _dot(nd, nd)
     ndd = (acc - qdd * n - 2 * qd * nd) / q
     # The U-joint's spin about the leg axis (module docstring) and its rate.
     u1 = robot.base_joint_axes
     c = _dot(u1, n)
     k = c / (1 - c**2)
-    m = np.cross(n, nd)
-    md = np.cross(n, ndd)
+    m = cross(n, nd)
+    md = cross(n, ndd)
     e, ed = _dot(u1, m), _dot(u1, md)
     kd = (1 + c**2) / (1 - c**2) ** 2 * _dot(u1, nd)
     omega = m + k * e * n
@@ -97,7 +98,7 @@ def _leg_inertia_times(robot: Robot, n: np.ndarray, x: np.ndarray) -> np.ndarray
 
 def _wrench_on_twist(r: np.ndarray, force: np.ndarray, moment: np.ndarray | None = None) -> np.ndarray:
     """Generalized force [F, r x F (+ M)] of forces F acting at offsets r from the platform origin."""
-    torque = np.cross(r, force) if moment is None else np.cross(r, force) + moment
+    torque = cross(r, force) if moment is None else cross(r, force) + moment
     return np.concatenate([force, torque], axis=-1)
 
 
@@ -106,6 +107,11 @@ def generalized_inertia_forces(robot: Robot, p: np.ndarray, R: np.ndarray, twist
     """(N, 6) M t' + c: the virtual-work sum over all bodies of J_k^T (inertial minus gravity
     forces), i.e. the generalized force the legs and the wrench must supply together."""
     p, R, (twist, twist_dot) = _as_arrays(p, R, twist, twist_dot)
+    return _generalized_forces(robot, p, R, twist, twist_dot)[0]
+
+
+def _generalized_forces(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray,
+                        twist_dot: np.ndarray) -> tuple[np.ndarray, LegMotion]:
     g = robot.gravity
     legs = leg_motion(robot, p, R, twist, twist_dot)
     n, q = legs.n, legs.lengths[..., None]
@@ -113,22 +119,22 @@ def generalized_inertia_forces(robot: Robot, p: np.ndarray, R: np.ndarray, twist
     # Newton-Euler inertial forces of each body (mass * (a - g), I w' + w x I w).
     f_cyl = robot.cylinder_mass * (c1 * legs.n_ddot - g)
     f_pis = robot.piston_mass * (legs.joint_acc - c2 * legs.n_ddot - g)
-    torque = _leg_inertia_times(robot, n, legs.omega_dot) + np.cross(legs.omega, _leg_inertia_times(robot, n, legs.omega))
+    torque = _leg_inertia_times(robot, n, legs.omega_dot) + cross(legs.omega, _leg_inertia_times(robot, n, legs.omega))
     # Their virtual work mapped to a force at each S-joint centre: transposes of the
     # COM velocity maps (c1/q P, I - c2/q P) and of the angular one (I + k n u1^T)[n]x / q.
     def perp(x):
         return x - _dot(n, x) * n
 
     torque_eff = torque + legs.spin_gain[..., None] * _dot(n, torque) * robot.base_joint_axes
-    f_joint = (c1 / q) * perp(f_cyl) + f_pis - (c2 / q) * perp(f_pis) + np.cross(torque_eff, n) / q
+    f_joint = (c1 / q) * perp(f_cyl) + f_pis - (c2 / q) * perp(f_pis) + cross(torque_eff, n) / q
     Q = _wrench_on_twist(legs.r, f_joint).sum(axis=1)
     # The platform.
     w, wd = twist[:, 3:], twist_dot[:, 3:]
     rc = R @ robot.platform_com
-    a_com = twist_dot[:, :3] + np.cross(wd, rc) + np.cross(w, np.cross(w, rc))
+    a_com = twist_dot[:, :3] + cross(wd, rc) + cross(w, cross(w, rc))
     Iw = R @ robot.platform_inertia @ np.transpose(R, (0, 2, 1))
-    t_plat = np.einsum("nij,nj->ni", Iw, wd) + np.cross(w, np.einsum("nij,nj->ni", Iw, w))
-    return Q + _wrench_on_twist(rc, robot.platform_mass * (a_com - g), t_plat)
+    t_plat = np.einsum("nij,nj->ni", Iw, wd) + cross(w, np.einsum("nij,nj->ni", Iw, w))
+    return Q + _wrench_on_twist(rc, robot.platform_mass * (a_com - g), t_plat), legs
 
 
 def mass_matrix(robot: Robot, p: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -184,7 +190,7 @@ def _leg_force_map(robot: Robot, p: np.ndarray, R: np.ndarray) -> np.ndarray:
     r = np.einsum("nij,kj->nki", R, robot.platform_points)
     legs = p[:, None, :] + r - robot.base_points
     n = legs / np.linalg.norm(legs, axis=-1, keepdims=True)
-    return np.swapaxes(np.concatenate([n, np.cross(r, n)], axis=-1), -1, -2)
+    return np.swapaxes(np.concatenate([n, cross(r, n)], axis=-1), -1, -2)
 
 
 def inverse_dynamics(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray, twist_dot: np.ndarray,
@@ -192,10 +198,11 @@ def inverse_dynamics(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarr
     """(N, 6) leg forces, N (positive extends the leg), that move the platform along
     (p, R, twist, twist_dot) against gravity and the external `wrench` (N, 6) on it."""
     p, R, (twist, twist_dot) = _as_arrays(p, R, twist, twist_dot)
-    Q = generalized_inertia_forces(robot, p, R, twist, twist_dot)
+    Q, legs = _generalized_forces(robot, p, R, twist, twist_dot)
     if wrench is not None:
         Q = Q - np.broadcast_to(np.reshape(wrench, (-1, 6)), Q.shape)
-    return np.linalg.solve(_leg_force_map(robot, p, R), Q[..., None])[..., 0]
+    Jt = np.swapaxes(np.concatenate([legs.n, cross(legs.r, legs.n)], axis=-1), -1, -2)
+    return np.linalg.solve(Jt, Q[..., None])[..., 0]
 
 
 def forward_dynamics(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray, leg_forces: np.ndarray,

@@ -41,20 +41,31 @@ def matrix_to_pose(p: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 def skew(v: np.ndarray) -> np.ndarray:
     """(..., 3) -> (..., 3, 3) cross-product matrices, skew(a) @ b = a x b."""
-    z = np.zeros(v.shape[:-1])
-    x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (broadcasting); cheaper than np.cross for small arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def rotation_exp(theta: np.ndarray) -> np.ndarray:
     """(N, 3) rotation vectors -> (N, 3, 3) rotation matrices (Rodrigues)."""
-    angle = np.linalg.norm(theta, axis=-1)[..., None, None]
-    K = skew(theta)
-    small = angle < 1e-8
+    angle2 = np.einsum("ni,ni->n", theta, theta)[:, None, None]
+    angle = np.sqrt(angle2)
+    small = angle < 1e-6
     safe = np.where(small, 1.0, angle)
-    a = np.where(small, 1.0 - angle**2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    return np.eye(3) + a * K + b * (K @ K)
+    a = np.where(small, 1.0 - angle2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - angle2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    # K^2 = theta theta^T - |theta|^2 I
+    return (np.eye(3) * (1.0 - b * angle2) + a * skew(theta)
+            + b * theta[:, :, None] * theta[:, None, :])
 
 
 def euler_rate_matrix(angles: np.ndarray) -> np.ndarray:
@@ -128,7 +139,7 @@ def inverse_jacobian(robot: Robot, p: np.ndarray, R: np.ndarray) -> np.ndarray:
     """
     _, u = inverse_kinematics(robot, p, R)
     r = np.einsum("nij,kj->nki", np.reshape(R, (-1, 3, 3)), robot.platform_points)
-    return np.concatenate([u, np.cross(r, u)], axis=-1)
+    return np.concatenate([u, cross(r, u)], axis=-1)
 
 
 def leg_rates(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray) -> np.ndarray:
@@ -197,20 +208,25 @@ def forward_kinematics(robot: Robot, lengths: np.ndarray, guess: np.ndarray | No
     else:
         p, R = pose_to_matrix(np.broadcast_to(guess, (n, 6)))
     iterations = np.zeros(n, dtype=int)
-    active = np.arange(n)
     residual = np.full(n, np.inf)
+    # Work on the unconverged samples only (compacted), writing each back when it converges.
+    active, pa, Ra, La = np.arange(n), p.copy(), R.copy(), L
     for step in range(max_iter + 1):
-        pa, Ra = p[active], R[active]
-        q, u = inverse_kinematics(robot, pa, Ra)
-        err = L[active] - q
+        r = np.einsum("nij,kj->nki", Ra, robot.platform_points)
+        legs = pa[:, None, :] + r - robot.base_points
+        q = np.sqrt(np.einsum("nki,nki->nk", legs, legs))
+        err = La - q
         res = np.max(np.abs(err), axis=1)
         residual[active] = res
         done = res <= tol
-        active, pa, Ra, err, u = active[~done], pa[~done], Ra[~done], err[~done], u[~done]
+        if done.any():
+            p[active[done]], R[active[done]], iterations[active[done]] = pa[done], Ra[done], step
+            keep = ~done
+            active, pa, Ra, La, err, r, legs, q = (a[keep] for a in (active, pa, Ra, La, err, r, legs, q))
         if active.size == 0 or step == max_iter:
             break
-        r = np.einsum("nij,kj->nki", Ra, robot.platform_points)
-        J = np.concatenate([u, np.cross(r, u)], axis=-1)
+        u = legs / q[..., None]
+        J = np.concatenate([u, cross(r, u)], axis=-1)
         with np.errstate(all="ignore"):
             try:
                 dx = np.linalg.solve(J, err[..., None])[..., 0]
@@ -223,9 +239,8 @@ def forward_kinematics(robot: Robot, lengths: np.ndarray, guess: np.ndarray | No
             raise ForwardKinematicsError(
                 f"forward kinematics diverged at sample {i} (singular Jacobian or lengths {L[i]} m "
                 f"out of reach of this robot)")
-        p[active] = pa + dx[:, :3]
-        R[active] = rotation_exp(dx[:, 3:]) @ Ra
-        iterations[active] += 1
+        pa = pa + dx[:, :3]
+        Ra = rotation_exp(dx[:, 3:]) @ Ra
     if active.size:
         i = active[0]
         raise ForwardKinematicsError(
