@@ -230,3 +230,42 @@ def test_viewer_draws_3d_series_and_video(viewer, small_recording):
     # The checks can fail: the frame of another time is told apart from the one shown.
     wrong = check_views(viewer, "time", 1.0, {"camera cam0": video_check(video, 0.0, 1.0)}, tries=1)
     assert "camera cam0" in wrong
+
+
+# ---- jawlab view ---------------------------------------------------------------------
+
+def test_view_without_a_display_says_what_to_do(small_recording, monkeypatch, capsys):
+    from pipeline import view
+    from pipeline.cli import main
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(view.subprocess, "Popen", lambda *a, **k: pytest.fail("no viewer may start headless"))
+    path, _ = small_recording
+    assert main(["view", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "No display" in out and f"rerun {path.name}" in out and "--headless" in out
+
+
+def test_view_with_a_display_starts_the_viewer_on_the_file(small_recording, monkeypatch, capsys):
+    from pipeline import view
+    from pipeline.cli import main
+
+    started = []
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(view.subprocess, "Popen", lambda cmd, **k: started.append(cmd))
+    path, _ = small_recording
+    assert main(["view", str(path)]) == 0
+    assert len(started) == 1 and started[0][-1] == str(path) and Path(started[0][0]).name.startswith("rerun")
+
+
+def test_view_refuses_a_truncated_or_missing_file(small_recording, tmp_path, capsys):
+    from pipeline.cli import main
+
+    path, _ = small_recording
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    assert main(["view", str(cut)]) == 2
+    assert "cut.rrd" in capsys.readouterr().err
+    assert main(["view", str(tmp_path / "absent.rrd")]) == 2
+    assert "absent.rrd: no such file" in capsys.readouterr().err
