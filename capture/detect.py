@@ -1,0 +1,142 @@
+"""Marker detection: sub-pixel centres of bright, round blobs in grey images.
+
+Method: a global threshold, the external contours of the thresholded image
+(OpenCV), then per blob the intensity-weighted centre of mass over the blob's
+bounding box plus a margin, with the local background (median of the box's
+border) and its noise removed from the weights. Blobs are rejected by size,
+circularity of the outline, elongation of the intensity distribution and
+contrast against the local background.
+
+Pixel convention (OpenCV's, as in `capture.camera`): the centre of pixel
+(row i, column j) is at (x, y) = (j, i).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Detection settings (data/reconstruct.toml, [detect]); see that file for their meaning."""
+
+    threshold: int
+    min_area_px: float
+    max_area_px: float
+    min_circularity: float
+    circularity_min_area_px: float
+    max_elongation: float
+    min_contrast: float
+    roi_margin_px: int
+    noise_sigmas: float
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "DetectConfig":
+        return cls(**{k: d[k] for k in cls.__dataclass_fields__})
+
+
+@dataclass
+class Detections:
+    """The markers found in one image.
+
+    centres: (n, 2) sub-pixel (x, y) in distorted pixels; areas: (n,) pixels above the
+    threshold; peaks: (n,) peak grey level; contrast: (n,) peak minus local background.
+    """
+
+    centres: np.ndarray
+    areas: np.ndarray
+    peaks: np.ndarray
+    contrast: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.centres)
+
+    @classmethod
+    def empty(cls) -> "Detections":
+        return cls(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0))
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """An (H, W) uint8 grey image from (H, W), (H, W, 1) or RGB (H, W, 3) uint8."""
+    if image.ndim == 3:
+        if image.shape[2] == 1:
+            return image[..., 0]
+        return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    return image
+
+
+def blob_centre(roi: np.ndarray, noise_sigmas: float) -> tuple[float, float, float, float, float] | None:
+    """Intensity-weighted centre of the blob in `roi` (uint8 grey), in roi pixel coordinates.
+
+    The background is the median of the roi's border and its noise the border's MAD;
+    weights are the grey levels above background + `noise_sigmas` noise. Returns
+    (x, y, peak, contrast, elongation) or None if no pixel carries weight.
+    """
+    border = np.concatenate([roi[0], roi[-1], roi[1:-1, 0], roi[1:-1, -1]])
+    background = float(np.median(border))
+    noise = 1.4826 * float(np.median(np.abs(border - background)))
+    level = background + noise_sigmas * noise
+    weights = roi.astype(np.float32) - np.float32(level)
+    np.maximum(weights, 0, out=weights)
+    m = cv2.moments(weights)
+    if m["m00"] <= 0:
+        return None
+    # principal axes of the intensity distribution, from the central second moments
+    mu20, mu02, mu11 = m["mu20"], m["mu02"], m["mu11"]
+    spread = np.sqrt(4 * mu11 * mu11 + (mu20 - mu02) ** 2)
+    major, minor = mu20 + mu02 + spread, mu20 + mu02 - spread
+    elongation = float(np.sqrt(major / minor)) if minor > 0 else np.inf
+    peak = float(roi.max())
+    return m["m10"] / m["m00"], m["m01"] / m["m00"], peak, peak - background, elongation
+
+
+def detect_markers(image: np.ndarray, config: DetectConfig) -> Detections:
+    """Sub-pixel centres of the marker-like bright blobs of one image.
+
+    image: (H, W) uint8 grey (or RGB, converted). Returns the accepted blobs.
+    """
+    grey = to_grey(image)
+    _, binary = cv2.threshold(grey, config.threshold, 255, cv2.THRESH_BINARY)
+    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return Detections.empty()
+    height, width = grey.shape
+    margin = config.roi_margin_px
+    rows = []
+    for contour in contours:
+        x, y, w, h = cv2.boundingRect(contour)
+        if w * h < config.min_area_px:
+            continue
+        area = cv2.countNonZero(binary[y:y + h, x:x + w])
+        if not config.min_area_px <= area <= config.max_area_px:
+            continue
+        if area >= config.circularity_min_area_px:
+            perimeter = cv2.arcLength(contour, True)
+            # the outline runs through the boundary pixels' centres: add the half pixel
+            # rim back (Pick) so a digital disc scores close to 1
+            circularity = 4 * np.pi * area / (perimeter + np.pi) ** 2 if perimeter > 0 else 0.0
+            if circularity < config.min_circularity:
+                continue
+        x0, y0 = max(x - margin, 0), max(y - margin, 0)
+        x1, y1 = min(x + w + margin, width), min(y + h + margin, height)
+        found = blob_centre(grey[y0:y1, x0:x1], config.noise_sigmas)
+        if found is None:
+            continue
+        cx, cy, peak, contrast, elongation = found
+        if contrast < config.min_contrast or elongation > config.max_elongation:
+            continue
+        rows.append((cx + x0, cy + y0, area, peak, contrast))
+    if not rows:
+        return Detections.empty()
+    a = np.array(rows, dtype=float)
+    return Detections(a[:, :2].copy(), a[:, 2].copy(), a[:, 3].copy(), a[:, 4].copy())
+
+
+def detect_stream(frames: Iterable[np.ndarray], config: DetectConfig) -> Iterator[Detections]:
+    """Detections of each frame as the frames arrive (memory does not grow with length)."""
+    for frame in frames:
+        yield detect_markers(frame, config)

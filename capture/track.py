@@ -1,0 +1,466 @@
+"""Tracking: each detection of each camera gets its marker's name, frame after frame.
+
+The tracker works in 3D. It starts once the detections of one frame contain the
+marker set's shape (capture.identify: epipolar candidates, similarity fit of the
+nominal marker positions; a recording starts with the mouth closed, at rest, when
+the markers are where the marker set says). From then on, every frame:
+
+1. predict each marker's 3D position (constant velocity; a marker not
+   reconstructed follows its rigid body, fitted to the body's shape measured at
+   the start);
+2. in each camera, give each predicted marker the nearest detection within a
+   gate around its projection (unique assignment, Hungarian);
+3. triangulate each marker from the views it got, dropping views that disagree
+   (capture.triangulate); a marker seen by one view only keeps that label if the
+   detection lies within the gate, and its 3D estimate is moved onto the ray;
+4. update positions, velocities and the rigid bodies; a body lost for a few
+   frames is found again by fitting its measured shape to epipolar candidates.
+
+Frames that arrive before identification succeeds are kept (detections only,
+small) and tracked backwards from the first identified frame.
+
+Memory grows only with the labelled pixels kept for triangulation, (F, C, M, 2).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .camera import Rig
+from .identify import (candidate_points, epipolar_distances, fundamental_matrix, match_shape,
+                       normalized_projections, pinhole_projections, project_pinhole)
+from .markerset import MarkerSet
+from .triangulate import TriangulateConfig, triangulate, triangulate_normalized
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Settings (data/reconstruct.toml, [track]); see that file for their meaning."""
+
+    gate_px: float
+    gate_growth_px: float
+    max_gate_px: float
+    outlier_factor: float
+    outlier_floor_px: float
+    shape_tol_mm: float
+    single_view_tol_mm: float
+    rescue_base_mm: float
+    rescue_growth_mm: float
+    rescue_radius_mm: float
+    max_step_mm: float
+    max_swing_deg: float
+    epipolar_px: float
+    merge_mm: float
+    identify_tol_mm: float
+    scale_range: tuple[float, float]
+    velocity_damping: float
+    max_reprojection_px: float
+    reacquire_after_frames: int
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrackConfig":
+        values = {k: d[k] for k in cls.__dataclass_fields__}
+        values["scale_range"] = tuple(float(v) for v in values["scale_range"])
+        return cls(**values)
+
+
+@dataclass
+class _Views:
+    """One frame's detections in every camera: distorted px, undistorted px, normalised."""
+
+    px: list[np.ndarray]
+    uv: list[np.ndarray]
+    xn: list[np.ndarray]
+
+
+@dataclass
+class _State:
+    position: np.ndarray   # (M, 3) current estimate, m
+    velocity: np.ndarray   # (M, 3) m per frame
+    age: np.ndarray        # (M,) frames since the position was last trusted
+    lost: np.ndarray       # (B,) frames each body has had fewer than 2 reconstructed markers
+    trusted: np.ndarray    # (M,) position measured or fitted to its body (not extrapolated)
+
+    def copy(self) -> "_State":
+        return _State(self.position.copy(), self.velocity.copy(), self.age.copy(), self.lost.copy(),
+                      self.trusted.copy())
+
+
+def rigid_fit(reference: np.ndarray, measured: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted rigid fit R, t with measured ~ R reference + t; reference, measured (n, 3), weights (n,) > 0."""
+    w = weights / weights.sum()
+    ca, cb = w @ reference, w @ measured
+    cov = ((measured - cb) * w[:, None]).T @ (reference - ca)
+    u, _, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(u @ vt)) or 1.0
+    R = u @ np.diag([1.0, 1.0, d]) @ vt
+    return R, cb - R @ ca
+
+
+def ray_meets_circle(centre: np.ndarray, direction: np.ndarray, axis: np.ndarray, point: np.ndarray,
+                     max_swing: float) -> tuple[np.ndarray, float]:
+    """Where a ray comes closest to the circle `point` sweeps about an axis.
+
+    The ray is centre + s direction; `axis` (2, 3) two points on the axis; `point` (3,)
+    swings by up to +-max_swing rad. Returns (the ray's point nearest the circle, that
+    distance in m); of two near meetings, the one needing the smaller swing.
+    """
+    a = axis[1] - axis[0]
+    a = a / np.linalg.norm(a)
+    o = axis[0] + ((point - axis[0]) @ a) * a
+    u = point - o
+    v = np.cross(a, u)
+    theta = np.linspace(-max_swing, max_swing, 181)
+    circle = o + np.cos(theta)[:, None] * u + np.sin(theta)[:, None] * v  # (S, 3)
+    d = direction / np.linalg.norm(direction)
+    rel = circle - centre
+    along = np.maximum(rel @ d, 0.0)
+    miss = np.linalg.norm(rel - along[:, None] * d, axis=1)
+    # the smallest swing among the near-best meetings (a ray can cut the circle twice)
+    near = miss <= miss.min() + 1e-4
+    k = int(np.flatnonzero(near)[np.argmin(np.abs(theta[near]))])
+    return centre + along[k] * d, float(miss[k])
+
+
+def closest_on_ray(centre: np.ndarray, direction: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """The point of the ray centre + s direction (s >= 0) closest to `point`, (3,)."""
+    d = direction / np.linalg.norm(direction)
+    return centre + max(float((point - centre) @ d), 0.0) * d
+
+
+class MarkerTracker:
+    """Labels the detections of a rig's cameras with the marker set's names, frame by frame.
+
+    Feed `update(per_camera_centres)` once per frame, in order; read `labelled_pixels()`
+    at the end: (F, C, M, 2) distorted pixels of each marker in each camera, NaN where
+    the marker was not found in that view.
+    """
+
+    def __init__(self, rig: Rig, marker_set: MarkerSet, config: TrackConfig,
+                 triangulate_config: TriangulateConfig):
+        self.rig = rig
+        self.marker_set = marker_set
+        self.config = config
+        self.tri_config = TriangulateConfig(config.max_reprojection_px, triangulate_config.reweight_iterations)
+        self._P = pinhole_projections(rig)
+        self._Pn = normalized_projections(rig)
+        self._focal = np.array([cam.K[0, 0] for cam in rig])
+        self._F = [[fundamental_matrix(a, b) for b in rig] for a in rig]
+        self._max_swing = np.deg2rad(config.max_swing_deg)
+        self._centres = np.stack([cam.center for cam in rig])
+        self._bodies = [marker_set.index(b) for b in dict.fromkeys(marker_set.bodies)]
+        self._labels: list[np.ndarray] = []
+        self._pending: list[_Views] = []  # frames before identification
+        self._state: _State | None = None
+        self._shape: np.ndarray | None = None  # (M, 3) measured at identification
+        n_cams, n_markers = len(rig), len(marker_set)
+        self._empty = np.full((n_cams, n_markers, 2), np.nan)
+
+    # ---- public -------------------------------------------------------------
+    @property
+    def identified(self) -> bool:
+        return self._state is not None
+
+    @property
+    def n_frames(self) -> int:
+        return len(self._labels) + len(self._pending)
+
+    def update(self, centres: Sequence[np.ndarray]) -> None:
+        """One frame: (n_c, 2) distorted pixel centres of the detections of each camera."""
+        views = self._views(centres)
+        if self._state is None:
+            self._pending.append(views)
+            if self._identify(views):
+                self._flush_pending()
+            return
+        self._labels.append(self._step(views, self._state))
+
+    def labelled_pixels(self) -> np.ndarray:
+        """(F, C, M, 2) labelled distorted pixels of every frame so far (NaN where not found)."""
+        labels = self._labels + [self._empty] * len(self._pending)
+        if not labels:
+            return np.zeros((0,) + self._empty.shape)
+        return np.stack(labels)
+
+    # ---- steps --------------------------------------------------------------
+    def _views(self, centres: Sequence[np.ndarray]) -> _Views:
+        px, uv, xn = [], [], []
+        for cam, c in zip(self.rig, centres):
+            c = np.asarray(c, dtype=float).reshape(-1, 2)
+            n = cam.undistort_pixels(c) if len(c) else np.zeros((0, 2))
+            px.append(c)
+            xn.append(n)
+            uv.append(n @ cam.K[:2, :2].T + cam.K[:2, 2])
+        return _Views(px, uv, xn)
+
+    def _identify(self, views: _Views) -> bool:
+        """Find the marker set's shape among the frame's candidates; start tracking if found."""
+        cfg = self.config
+        cands = candidate_points(self.rig, views.uv, views.xn, cfg.epipolar_px, cfg.merge_mm * 1e-3)
+        match = match_shape(cands.points, self.marker_set.positions, cfg.identify_tol_mm * 1e-3,
+                            cfg.scale_range)
+        if match is None or match.n_matched < len(self.marker_set):
+            return False
+        position = cands.points[match.assignment]
+        self._shape = position.copy()
+        n_markers = len(self.marker_set)
+        self._state = _State(position, np.zeros((n_markers, 3)), np.zeros(n_markers, dtype=int),
+                             np.zeros(len(self._bodies), dtype=int), np.ones(n_markers, dtype=bool))
+        return True
+
+    def _flush_pending(self) -> None:
+        """Label the frames kept before identification: the last one forward, the rest backwards."""
+        assert self._state is not None
+        start = self._state.copy()
+        last = self._pending[-1]
+        first_labels = self._step(last, self._state)
+        back = start.copy()
+        earlier = []
+        for views in reversed(self._pending[:-1]):
+            earlier.append(self._step(views, back))
+        self._labels.extend(reversed(earlier))
+        self._labels.append(first_labels)
+        self._pending.clear()
+
+    def _gate(self, state: _State) -> np.ndarray:
+        cfg = self.config
+        return np.minimum(cfg.gate_px + cfg.gate_growth_px * state.age, cfg.max_gate_px)
+
+    def _step(self, views: _Views, state: _State) -> np.ndarray:
+        """Label one frame and advance `state` in place; returns (C, M, 2) labelled pixels."""
+        cfg = self.config
+        n_cams, n_markers = len(self.rig), len(self.marker_set)
+        predicted = state.position + state.velocity
+        projected = project_pinhole(self._P, predicted)  # (C, M, 2)
+        gate = self._gate(state)
+        chosen = np.full((n_cams, n_markers), -1)
+        gap = np.full((n_cams, n_markers), np.inf)
+        for c in range(n_cams):
+            if len(views.uv[c]) == 0:
+                continue
+            dist = np.linalg.norm(projected[c][:, None] - views.uv[c][None], axis=-1)
+            dist = np.where(np.isfinite(dist), dist, np.inf)
+            cost = np.where(dist < gate[:, None], dist, 1e6)
+            rows, cols = linear_sum_assignment(cost)
+            ok = cost[rows, cols] < 1e6
+            chosen[c, rows[ok]] = cols[ok]
+            gap[c, rows[ok]] = dist[rows[ok], cols[ok]]
+        # a view much further from the prediction than the marker's other views took a
+        # neighbouring blob (a reflection): drop it before it pulls the triangulation
+        with np.errstate(invalid="ignore"):
+            typical = np.nanmedian(np.where(np.isfinite(gap), gap, np.nan), axis=0)
+        outlier = (chosen >= 0).sum(axis=0) >= 2
+        far = outlier[None] & (gap > np.maximum(cfg.outlier_factor * typical, cfg.outlier_floor_px)[None])
+        chosen[far] = -1
+        gap[far] = np.inf
+        pixels = np.full((n_cams, n_markers, 2), np.nan)
+        normalised = np.full((n_cams, n_markers, 2), np.nan)
+        for c in range(n_cams):
+            got = chosen[c] >= 0
+            pixels[c, got] = views.px[c][chosen[c, got]]
+            normalised[c, got] = views.xn[c][chosen[c, got]]
+        tri = triangulate(self.rig, pixels, self.tri_config, normalized=normalised)
+        full = tri.n_views >= 2
+        full &= self._shape_consistent(tri.points, full, predicted)
+        labels = np.where((tri.used & full[None])[..., None], pixels, np.nan)
+        measured = np.where(full[:, None], tri.points, np.nan)
+        weight = full.astype(float)
+        rays: list = [None] * n_markers
+        single = np.full(n_markers, -1)
+        # one view left (or views that disagree): keep the view nearest the prediction
+        for m in np.flatnonzero(~full & (chosen >= 0).any(axis=0)):
+            c = int(np.argmin(gap[:, m]))
+            if gap[c, m] > gate[m]:
+                continue
+            single[m] = c
+            labels[c, m] = pixels[c, m]
+            direction = self.rig[c].R.T @ np.array([*normalised[c, m], 1.0])
+            rays[m] = (self._centres[c], direction)
+            measured[m] = closest_on_ray(self._centres[c], direction, predicted[m])
+            weight[m] = 0.3
+        taken = [set() for _ in range(n_cams)]
+        for c, m in zip(*np.nonzero(np.isfinite(labels[..., 0]))):
+            taken[c].add(int(chosen[c, m]))
+        for m in np.flatnonzero(single >= 0):
+            radius = min(cfg.rescue_base_mm + cfg.rescue_growth_mm * state.age[m], cfg.rescue_radius_mm) * 1e-3
+            found = self._rescue(views, int(single[m]), int(chosen[single[m], m]), predicted[m], taken, radius)
+            if found is None:
+                continue
+            c2, j, point = found
+            trial = full.copy()
+            trial[m] = True
+            trial_points = np.where(full[:, None], measured, np.nan)
+            trial_points[m] = point
+            if not self._shape_consistent(trial_points, trial, predicted)[m]:
+                continue
+            labels[c2, m] = views.px[c2][j]
+            taken[c2].add(j)
+            measured[m], weight[m], rays[m], full[m], single[m] = point, 1.0, None, True, -1
+        rejected = self._advance(state, predicted, measured, weight, rays)
+        for m in np.flatnonzero(rejected):
+            labels[single[m], m] = np.nan
+        self._reacquire(views, state, labels)
+        return labels
+
+    def _rescue(self, views: _Views, c: int, j: int, predicted: np.ndarray,
+                taken: list[set[int]], radius: float) -> tuple[int, int, np.ndarray] | None:
+        """A second view for a marker seen only as detection j of camera c: a free detection
+        of another camera on its epipolar line whose 3D point lies within `radius` (m) of
+        the prediction (the nearest). Returns (camera, detection, point)."""
+        cfg = self.config
+        best, best_dist = None, radius
+        for c2 in range(len(self.rig)):
+            if c2 == c or len(views.uv[c2]) == 0:
+                continue
+            free = np.array([k for k in range(len(views.uv[c2])) if k not in taken[c2]], dtype=int)
+            if free.size == 0:
+                continue
+            d = epipolar_distances(self._F[c][c2], views.uv[c][j:j + 1], views.uv[c2][free])[0]
+            near = free[d < cfg.epipolar_px]
+            if near.size == 0:
+                continue
+            xn = np.zeros((2, near.size, 2))
+            xn[0] = views.xn[c][j]
+            xn[1] = views.xn[c2][near]
+            pair = self._Pn[[c, c2]]
+            points = triangulate_normalized(pair, xn, np.ones((2, near.size)), self._focal[[c, c2]], 1)
+            dist = np.linalg.norm(points - predicted, axis=1)
+            k = int(np.nanargmin(np.where(np.isfinite(dist), dist, np.inf)))
+            if dist[k] < best_dist:
+                best, best_dist = (c2, int(near[k]), points[k]), dist[k]
+        return best
+
+    def _shape_consistent(self, points: np.ndarray, full: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+        """(M,) False for a reconstructed marker whose distances to its body's other
+        reconstructed markers disagree with the body's measured shape (a wrong label)."""
+        assert self._shape is not None
+        ok = np.ones(len(points), dtype=bool)
+        tol = self.config.shape_tol_mm * 1e-3
+        for idx in self._bodies:
+            seen = idx[full[idx]]
+            if len(seen) < 2:
+                continue
+            d = np.linalg.norm(points[seen, None] - points[None, seen], axis=-1)
+            d0 = np.linalg.norm(self._shape[seen, None] - self._shape[None, seen], axis=-1)
+            bad = np.abs(d - d0) > tol
+            if not bad.any():
+                continue
+            if len(seen) == 2:
+                # which of the two is wrong: the one further from where it was expected
+                off = np.linalg.norm(points[seen] - predicted[seen], axis=1)
+                ok[seen[np.argmax(off)]] = False
+                continue
+            # a marker at odds with most of its body's other markers is the wrong one
+            n_bad = bad.sum(axis=1)
+            worst = n_bad > (len(seen) - 1) / 2
+            if worst.all():
+                worst = n_bad == n_bad.max()
+            ok[seen[worst]] = False
+        return ok
+
+    def _advance(self, state: _State, predicted: np.ndarray, measured: np.ndarray,
+                 weight: np.ndarray, rays: list) -> np.ndarray:
+        """New positions and velocities; returns (M,) the single views found to be wrong.
+
+        Markers reconstructed from two or more views are measured (weight 1); the others
+        follow their rigid body, fitted to the measured markers (single-view ones,
+        weight 0.3, count less): a single-view marker is put where its ray passes
+        closest to the body's prediction, an unseen one at the body's prediction.
+        A single view whose ray misses the body's prediction by more than
+        `single_view_tol_mm` saw something else and is rejected. Velocities come from two
+        consecutive trusted positions (measured or body-fitted); otherwise they decay.
+        """
+        assert self._shape is not None
+        tol = self.config.single_view_tol_mm * 1e-3
+        new = np.where(weight[:, None] > 0, measured, predicted)
+        trusted = weight >= 1
+        rejected = np.zeros(len(new), dtype=bool)
+        for b, idx in enumerate(self._bodies):
+            strong = weight[idx] >= 1
+            if strong.sum() >= 2 and not strong.all():
+                # the body from its reconstructed markers; the others' predictions, lightly
+                # weighted, fix the rotation that two markers leave free
+                prior = np.where(strong[:, None], new[idx], predicted[idx])
+                R, t = rigid_fit(self._shape[idx], prior, np.where(strong, 1.0, 0.02))
+                body = self._shape[idx] @ R.T + t
+                axis = new[idx[strong]][:2] if strong.sum() == 2 else None
+                for k in np.flatnonzero(~strong):
+                    m = idx[k]
+                    if rays[m] is None:
+                        continue
+                    if axis is None:
+                        on_ray = closest_on_ray(*rays[m], body[k])
+                        miss = np.linalg.norm(on_ray - body[k])
+                    else:
+                        # two markers fix the body up to a rotation about their axis: the
+                        # marker lies on a circle, which its ray must meet
+                        on_ray, miss = ray_meets_circle(*rays[m], axis, body[k], self._max_swing)
+                    if miss > tol:
+                        rejected[m] = True  # the single view saw something else
+                        rays[m] = None
+                        weight[m] = 0.0
+                    else:
+                        new[m] = on_ray
+                single = weight[idx] > 0
+                if single.sum() >= 3:
+                    R, t = rigid_fit(self._shape[idx], np.where(single[:, None], new[idx], predicted[idx]),
+                                     np.where(single, weight[idx], 0.02))
+                    body = self._shape[idx] @ R.T + t
+                # the pose is known if three markers (two of them reconstructed) constrain it;
+                # otherwise the rotation about the two reconstructed markers is extrapolated
+                determined = single.sum() >= 3
+                for k in np.flatnonzero(~strong):
+                    m = idx[k]
+                    if rays[m] is None:
+                        new[m] = body[k]
+                    trusted[m] = determined
+            # fewer than two reconstructed markers leave the body's pose unknown
+            state.lost[b] = state.lost[b] + 1 if strong.sum() < 2 else 0
+        step = new - state.position
+        # a jump no face makes in one frame is a wrong label recovered from, not a velocity
+        both = trusted & state.trusted & (np.linalg.norm(step, axis=1) < self.config.max_step_mm * 1e-3)
+        state.velocity = np.where(both[:, None], step, state.velocity * self.config.velocity_damping)
+        state.position = new
+        state.trusted = trusted
+        # the gate widens only while a marker's position is extrapolated
+        state.age = np.where(trusted, 0, state.age + 1)
+        return rejected
+
+    def _reacquire(self, views: _Views, state: _State, labels: np.ndarray) -> None:
+        """A body lost for a while is looked for among the frame's unlabelled detections."""
+        assert self._shape is not None
+        cfg = self.config
+        lost = [b for b, n in enumerate(state.lost) if n >= cfg.reacquire_after_frames]
+        if not lost:
+            return
+        cands = candidate_points(self.rig, views.uv, views.xn, cfg.epipolar_px, cfg.merge_mm * 1e-3)
+        for b in lost:
+            idx = self._bodies[b]
+            match = match_shape(cands.points, self._shape[idx], cfg.identify_tol_mm * 1e-3 / 2,
+                                (1.0, 1.0), prior=state.position[idx])
+            if match is None or match.n_matched < len(idx):
+                continue
+            found = cands.points[match.assignment]
+            conflict = False
+            others = np.setdiff1d(np.arange(len(self.marker_set)), idx)
+            for c in range(len(self.rig)):
+                used = {tuple(p) for p in labels[c, others] if np.isfinite(p).all()}
+                for k in match.assignment:
+                    j = cands.views[k, c]
+                    conflict |= j >= 0 and tuple(views.px[c][j]) in used
+            if conflict:
+                continue
+            for m, k in zip(idx, match.assignment):
+                for c in range(len(self.rig)):
+                    j = cands.views[k, c]
+                    labels[c, m] = views.px[c][j] if j >= 0 else np.nan
+            state.position[idx] = found
+            state.velocity[idx] = 0.0
+            state.trusted[idx] = True
+            state.age[idx] = 0
+            state.lost[b] = 0
+

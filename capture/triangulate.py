@@ -1,0 +1,220 @@
+"""N-view triangulation, batched over every point of a recording.
+
+Linear triangulation (DLT) with the point's homogeneous coordinate fixed to 1:
+for camera c with normalised projection matrix P_c = [R_c | t_c] (rows p1, p2, p3)
+and undistorted normalised image point (x, y), the equations are
+(x p3 - p1) . X = 0 and (y p3 - p2) . X = 0. Their normal matrix,
+
+    A = sum_c w_c [ (x^2 + y^2) p3 p3^T - x (p3 p1^T + p1 p3^T) - y (p3 p2^T + p2 p3^T) + p1 p1^T + p2 p2^T ],
+
+is linear in the per-view features (w (x^2+y^2), -w x, -w y, w), so the normal
+matrices of all points come from ONE matrix product with per-camera constants,
+and the 3x3 system A[:3,:3] X = -A[:3,3] is solved in closed form (Cramer).
+Weights w_c = (f_c / z_c)^2 (focal length over depth, from the previous pass)
+make the algebraic residual the reprojection residual in pixels to first order.
+
+Shapes: C cameras, N points; pixels (C, N, 2) with NaN where a camera has no
+observation. Points are in the rig's world frame, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import Rig
+
+# Entries of the symmetric 4x4 normal matrix that the 3x3 solve needs:
+# the upper triangle of the 3x3 block (a b c / d e / f) and the fourth column (g h i).
+_NEEDED = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2), (0, 3), (1, 3), (2, 3)]
+
+
+@dataclass(frozen=True)
+class TriangulateConfig:
+    """Settings (data/reconstruct.toml, [triangulate]); see that file for their meaning."""
+
+    max_reprojection_px: float
+    reweight_iterations: int
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TriangulateConfig":
+        return cls(**{k: d[k] for k in cls.__dataclass_fields__})
+
+
+@dataclass
+class Triangulation:
+    """Result for N points: points (N, 3) m (NaN where fewer than two views agree);
+    reprojection_error (N,) RMS px over the views used; n_views (N,) views used;
+    used (C, N) which views were used."""
+
+    points: np.ndarray
+    reprojection_error: np.ndarray
+    n_views: np.ndarray
+    used: np.ndarray
+
+
+def normal_equation_basis(projections: np.ndarray) -> np.ndarray:
+    """Per-camera constants of the normal matrix: (C, 3, 4) P -> (C, 4, 9).
+
+    Row k of camera c multiplies feature k of (w (x^2+y^2), -w x, -w y, w); the 9
+    columns are the entries `_NEEDED` of the normal matrix.
+    """
+    p1, p2, p3 = projections[:, 0], projections[:, 1], projections[:, 2]
+    outer = lambda a, b: a[:, :, None] * b[:, None, :]  # noqa: E731
+    terms = np.stack([
+        outer(p3, p3),
+        outer(p3, p1) + outer(p1, p3),
+        outer(p3, p2) + outer(p2, p3),
+        outer(p1, p1) + outer(p2, p2),
+    ], axis=1)  # (C, 4, 4, 4)
+    rows, cols = zip(*_NEEDED)
+    return terms[:, :, list(rows), list(cols)]
+
+
+def solve_normal_equations(entries: np.ndarray) -> np.ndarray:
+    """(9, N) entries a b c d e f g h i of [[a b c g] [b d e h] [c e f i]] -> (3, N) X.
+
+    Closed-form solution of [[a b c] [b d e] [c e f]] X = -(g, h, i) by cofactors;
+    singular systems (fewer than two views) give inf/NaN. Component-major layout keeps
+    every operation on contiguous rows.
+    """
+    a, b, c, d, e, f, g, h, i = entries
+    c11 = d * f - e * e
+    c12 = c * e - b * f
+    c13 = b * e - c * d
+    c22 = a * f - c * c
+    c23 = b * c - a * e
+    c33 = a * d - b * b
+    out = np.empty((3, entries.shape[1]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = -1.0 / (a * c11 + b * c12 + c * c13)
+        np.multiply(c11 * g + c12 * h + c13 * i, inv, out=out[0])
+        np.multiply(c12 * g + c22 * h + c23 * i, inv, out=out[1])
+        np.multiply(c13 * g + c23 * h + c33 * i, inv, out=out[2])
+    return out
+
+
+def triangulate_normalized(projections: np.ndarray, xn: np.ndarray, weights: np.ndarray,
+                           focal: np.ndarray | None = None, reweight_iterations: int = 2) -> np.ndarray:
+    """Linear N-view triangulation of normalised image points.
+
+    projections: (C, 3, 4) [R | t]; xn: (C, N, 2) undistorted normalised coordinates
+    (any value where weight is 0); weights: (C, N) >= 0 (0 = not seen); focal: (C,)
+    focal lengths in pixels (weights the views in pixel units; default 1).
+    Returns X (N, 3), NaN/inf where the views do not determine the point.
+    """
+    projections = np.asarray(projections, dtype=float)
+    n_cams, n_points = xn.shape[:2]
+    basis_t = np.ascontiguousarray(normal_equation_basis(projections).reshape(n_cams * 4, 9).T)
+    focal2 = np.ones(n_cams) if focal is None else np.asarray(focal, dtype=float) ** 2
+    seen = np.asarray(weights) > 0
+    x = np.where(seen, xn[..., 0], 0.0)
+    y = np.where(seen, xn[..., 1], 0.0)
+    r2 = x * x + y * y
+    w0 = np.where(seen, weights * focal2[:, None], 0.0)
+    depth_rows, depth_offset = projections[:, 2, :3], projections[:, 2, 3][:, None]
+    # features in component-major layout (C, 4, N): rows (w r2, -w x, -w y, w) per camera
+    features = np.empty((n_cams, 4, n_points))
+    X = None
+    for _ in range(1 + max(int(reweight_iterations), 0)):
+        w = w0
+        if X is not None:
+            depth = depth_rows @ X + depth_offset
+            with np.errstate(divide="ignore", invalid="ignore"):
+                w = w0 / (depth * depth)
+            w[~np.isfinite(w)] = 0.0
+        np.multiply(w, r2, out=features[:, 0])
+        np.multiply(w, x, out=features[:, 1])
+        np.multiply(w, y, out=features[:, 2])
+        np.negative(features[:, 1:3], out=features[:, 1:3])
+        features[:, 3] = w
+        X_new = solve_normal_equations(basis_t @ features.reshape(n_cams * 4, n_points))
+        if X is not None:
+            # keep the previous pass where reweighting broke down (a point behind a camera)
+            bad = ~np.isfinite(X_new)
+            X_new[bad] = X[bad]
+        X = X_new
+    return X.T
+
+
+def undistort(rig: Rig, pixels: np.ndarray) -> np.ndarray:
+    """Distorted pixels (C, N, 2) -> undistorted normalised coordinates (C, N, 2) (NaN kept)."""
+    out = np.full(pixels.shape, np.nan)
+    for c, cam in enumerate(rig):
+        seen = np.isfinite(pixels[c]).all(axis=-1)
+        if seen.any():
+            out[c, seen] = cam.undistort_pixels(pixels[c, seen])
+    return out
+
+
+def reprojection_errors(rig: Rig, points: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Distance in pixels between each view's observation and the point's projection, (C, N)."""
+    projected = rig.project(points)  # (C, N, 2)
+    return np.linalg.norm(projected - pixels, axis=-1)
+
+
+def _rms(errors: np.ndarray, used: np.ndarray) -> np.ndarray:
+    n = used.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(np.where(used, errors ** 2, 0.0).sum(axis=0) / n)
+
+
+def triangulate(rig: Rig, pixels: np.ndarray, config: TriangulateConfig,
+                normalized: np.ndarray | None = None) -> Triangulation:
+    """Triangulate N points seen by the rig's C cameras, rejecting views that disagree.
+
+    pixels: (C, N, 2) distorted pixel observations, NaN where not seen. `normalized`
+    may pass the undistorted normalised coordinates if already computed.
+    A view is dropped when its error exceeds `config.max_reprojection_px` and at least
+    two views remain (the view whose removal leaves the smallest RMS error goes first);
+    a point left with two views whose RMS error still exceeds the limit, or with fewer
+    than two views, is a gap (NaN, n_views 0).
+    """
+    pixels = np.asarray(pixels, dtype=float)
+    n_cams, n_points = pixels.shape[:2]
+    xn = undistort(rig, pixels) if normalized is None else normalized
+    projections = np.stack([np.hstack([cam.R, cam.t[:, None]]) for cam in rig])
+    focal = np.array([0.5 * (cam.K[0, 0] + cam.K[1, 1]) for cam in rig])
+    used = np.isfinite(xn).all(axis=-1)
+
+    def solve(mask: np.ndarray, idx: np.ndarray | slice) -> np.ndarray:
+        return triangulate_normalized(projections, xn[:, idx], mask.astype(float), focal,
+                                      config.reweight_iterations)
+
+    points = solve(used, slice(None))
+    errors = reprojection_errors(rig, points, pixels)
+    limit = config.max_reprojection_px
+    for _ in range(n_cams - 2):
+        bad = (np.where(used, errors, 0.0).max(axis=0) > limit) & (used.sum(axis=0) >= 3)
+        idx = np.flatnonzero(bad)
+        if idx.size == 0:
+            break
+        # leave each used view out in turn; keep the subset with the smallest RMS error
+        best_rms = np.full(idx.size, np.inf)
+        best_points = points[idx].copy()
+        best_used = used[:, idx].copy()
+        best_errors = errors[:, idx].copy()
+        for c in range(n_cams):
+            trial_used = used[:, idx].copy()
+            trial_used[c] = False
+            valid = used[c, idx]
+            if not valid.any():
+                continue
+            trial_points = solve(trial_used, idx)
+            trial_errors = reprojection_errors(rig, trial_points, pixels[:, idx])
+            rms = np.where(valid, _rms(trial_errors, trial_used), np.inf)
+            better = rms < best_rms
+            best_rms[better] = rms[better]
+            best_points[better] = trial_points[better]
+            best_used[:, better] = trial_used[:, better]
+            best_errors[:, better] = trial_errors[:, better]
+        points[idx], used[:, idx], errors[:, idx] = best_points, best_used, best_errors
+    n_views = used.sum(axis=0)
+    rms = _rms(errors, used)
+    gap = (n_views < 2) | ~np.isfinite(rms) | ((n_views == 2) & (rms > limit))
+    points[gap] = np.nan
+    rms[gap] = np.nan
+    used[:, gap] = False
+    n_views = np.where(gap, 0, n_views)
+    return Triangulation(points, rms, n_views, used)
