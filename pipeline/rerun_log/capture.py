@@ -38,10 +38,23 @@ def camera_entity(root: str, camera: str) -> str:
     return entity(root, "world/cameras", camera, "image")
 
 
+def up_axis(skull_R: np.ndarray) -> str:
+    """The world axis ("+z", "-y", ...) closest to the head's superior direction (skull z), from
+    the skull poses (F, 3, 3); "+z" when there is none. The capture's world frame is the
+    calibration board's, whose z is rarely up."""
+    ok = np.isfinite(skull_R).all(axis=(1, 2))
+    if not ok.any():
+        return "+z"
+    superior = np.mean(np.asarray(skull_R)[ok][:, :, 2], axis=0)
+    k = int(np.argmax(np.abs(superior)))
+    return ("+" if superior[k] > 0 else "-") + "xyz"[k]
+
+
 def log_world(rec: rr.RecordingStream, root: str = "/", up: str = "+z") -> None:
-    """The world frame's axes: right-handed, `up` the vertical axis ("+z" or "-y", ...)."""
-    coords = {"+z": rr.ViewCoordinates.RIGHT_HAND_Z_UP, "-z": rr.ViewCoordinates.RIGHT_HAND_Z_DOWN,
-              "+y": rr.ViewCoordinates.RIGHT_HAND_Y_UP, "-y": rr.ViewCoordinates.RIGHT_HAND_Y_DOWN}[up]
+    """The world frame's axes: right-handed, `up` the vertical axis ("+z", "-y", ...)."""
+    vc = rr.ViewCoordinates
+    coords = {"+z": vc.RIGHT_HAND_Z_UP, "-z": vc.RIGHT_HAND_Z_DOWN, "+y": vc.RIGHT_HAND_Y_UP,
+              "-y": vc.RIGHT_HAND_Y_DOWN, "+x": vc.RIGHT_HAND_X_UP, "-x": vc.RIGHT_HAND_X_DOWN}[up]
     rec.log(entity(root, "world"), coords, static=True)
 
 

@@ -86,7 +86,7 @@ class SessionLog:
 def log_session(rec: rr.RecordingStream, s: SessionLog, root: str = "/") -> None:
     """Every entity of one session under `root`."""
     frames, t = s.frames, s.time_s
-    cap.log_world(rec, root)
+    cap.log_world(rec, root, cap.up_axis(s.skull_R))
     if s.rig is not None:
         cap.log_rig(rec, s.rig, root)
         for c, camera in enumerate(s.rig):
