@@ -42,9 +42,13 @@ def model_xml(robot: Robot, timestep: float = 5e-4, integrator: str = "RK4",
               solref: tuple[float, float] | None = None) -> str:
     """MJCF text of `robot` as a closed chain at its home pose (see the module docstring).
 
-    `solref` sets the connect constraints' (timeconst, dampratio) for simulation;
-    the inverse dynamics read-out does not depend on it.
+    `solref` sets the connect constraints' (timeconst, dampratio) for simulation; the
+    default (2 timestep, 1) is the stiffest MuJoCo advises: holding the static leg forces
+    at home, the closure then sags 2 um at a 0.5 ms step, where MuJoCo's own default
+    (0.02, 1) sags 0.5 mm. The inverse-dynamics read-out does not depend on it.
     """
+    if solref is None:
+        solref = (2 * timestep, 1.0)
     home_lengths = robot.home_leg_lengths
     directions = robot.base_neutral_axes
     I_c = robot.platform_inertia

@@ -155,3 +155,24 @@ def test_dynamics_is_vectorised(robot):
     assert acc.shape == (9, 6) and np.allclose(acc, twist_dot, atol=1e-9)
     assert dyn.mass_matrix(robot, p, R).shape == (9, 6, 6)
     assert dyn.bias_forces(robot, p, R, twist).shape == (9, 6)
+
+
+def test_mujoco_peer_holds_still_under_our_static_forces(robot):
+    """The MuJoCo builder as a simulator (engineer B's closed-loop peer): our static leg
+    forces at a workspace pose hold MuJoCo's platform there."""
+    pose = np.r_[robot.home_position + [-0.01, 0.004, -0.015], 0.01, -0.1, 0.005]
+    p, R = pose_to_matrix(pose)
+    f = dyn.inverse_dynamics(robot, p, R, np.zeros(6), np.zeros(6))[0]
+    mj = MujocoRobot(robot, timestep=5e-4)
+    mj.set_state(p[0], R[0], np.zeros(6))
+    import mujoco
+
+    mujoco.mj_forward(mj.model, mj.data)
+    for _ in range(400):  # 0.2 s
+        mj.data.ctrl[:] = f
+        mujoco.mj_step(mj.model, mj.data)
+    p_mj, R_mj, twist = mj.platform_state()
+    assert np.abs(p_mj - p[0]).max() < 2e-5  # the soft closure sags a few micrometres
+    assert np.abs(twist).max() < 1e-3
+    assert np.allclose(mj.leg_lengths(), np.linalg.norm(p_mj + robot.platform_points @ R_mj.T - robot.base_points,
+                                                        axis=1), atol=2e-5)
