@@ -12,6 +12,9 @@ In task space (twist t = [v, w] of the platform origin, base frame) the equation
 
 with J the inverse Jacobian (eq. 4), f the six leg forces (positive extends the leg) and
 `wrench` [force, moment about the platform origin] applied on the platform, base frame.
+(The paper's eq. 6 puts everything on one side, M q'' + C q' + G + w + f = 0, with its own
+signs for w and f.) `mass_matrix` is M, `bias_forces` is c, `gravity_forces` its gravity
+part; `inverse_dynamics` gives f, `forward_dynamics` gives t'.
 Every function is vectorised over N samples: p (N, 3) m, R (N, 3, 3), twist and
 twist_dot (N, 6) in m/s, rad/s, m/s^2, rad/s^2; forces in N, moments in N m.
 """
@@ -112,6 +115,7 @@ def generalized_inertia_forces(robot: Robot, p: np.ndarray, R: np.ndarray, twist
 
 def _generalized_forces(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray,
                         twist_dot: np.ndarray) -> tuple[np.ndarray, LegMotion]:
+    """generalized_inertia_forces on arrays already shaped, with the leg motion it used."""
     g = robot.gravity
     legs = leg_motion(robot, p, R, twist, twist_dot)
     n, q = legs.n, legs.lengths[..., None]
