@@ -1,0 +1,160 @@
+"""From a session's videos, its calibrated rig and the marker set to 3D marker trajectories.
+
+One pass over the videos, all cameras in step, one frame of each at a time:
+decode (capture.video), detect the markers (capture.detect), label them
+(capture.track). Only the labelled pixels are kept, (F, C, M, 2), so memory does
+not grow with the frame size and grows with the length only by those few floats.
+Then one batched triangulation of every marker of every frame (capture.triangulate).
+
+Settings come from data/reconstruct.toml ([detect], [track], [triangulate]).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Rig
+from .detect import DetectConfig, detect_markers
+from .errors import InputError
+from .markerset import MarkerSet
+from .track import MarkerTracker, TrackConfig
+from .trajectories import MarkerTrajectories
+from .triangulate import TriangulateConfig, triangulate
+from .video import probe, read_frames
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "data" / "reconstruct.toml"
+
+Progress = Callable[[Iterable, int, str], Iterable]
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    """The settings of each step (see data/reconstruct.toml)."""
+
+    detect: DetectConfig
+    track: TrackConfig
+    triangulate: TriangulateConfig
+
+
+def load_reconstruct_config(path: str | Path | None = None) -> ReconstructConfig:
+    """Read the reconstruction settings (default: data/reconstruct.toml)."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    try:
+        return ReconstructConfig(DetectConfig.from_dict(doc["detect"]), TrackConfig.from_dict(doc["track"]),
+                                 TriangulateConfig.from_dict(doc["triangulate"]))
+    except KeyError as exc:
+        raise InputError(f"{path}: missing setting {exc.args[0]!r}") from None
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{path}: malformed setting ({exc})") from None
+
+
+def _ordered_videos(videos: Mapping[str, str | Path] | Sequence[str | Path], rig: Rig) -> list[Path]:
+    """The video of each of the rig's cameras, in the rig's order."""
+    if isinstance(videos, Mapping):
+        missing = [name for name in rig.names if name not in videos]
+        if missing:
+            raise InputError(f"no video for camera(s) {', '.join(missing)} of the calibration")
+        return [Path(videos[name]) for name in rig.names]
+    paths = [Path(v) for v in videos]
+    if len(paths) != len(rig):
+        raise InputError(f"{len(paths)} videos for a rig of {len(rig)} cameras")
+    return paths
+
+
+def _check_videos(paths: list[Path], rig: Rig) -> tuple[int, float]:
+    """Frame count and rate shared by all videos; each video's size must match its camera."""
+    if len(paths) < 2:
+        raise InputError(f"{paths[0] if paths else 'session'}: triangulation needs at least two cameras")
+    infos = [probe(p) for p in paths]
+    for info, cam in zip(infos, rig):
+        if (info.width, info.height) != (cam.width, cam.height):
+            raise InputError(f"{info.path}: video is {info.width}x{info.height} but camera '{cam.name}' "
+                             f"is calibrated for {cam.width}x{cam.height}")
+    first = infos[0]
+    for info in infos[1:]:
+        if info.n_frames != first.n_frames:
+            raise InputError(f"{info.path}: {info.n_frames} frames but {first.path.name} has {first.n_frames}")
+        if abs(info.rate_hz - first.rate_hz) > 1e-6 * first.rate_hz:
+            raise InputError(f"{info.path}: {info.rate_hz:g} frames/s but {first.path.name} has {first.rate_hz:g}")
+    return first.n_frames, first.rate_hz
+
+
+def _frames_in_step(paths: list[Path]) -> Iterator[tuple[float, list[np.ndarray]]]:
+    """(time of the first camera's frame, one grey image per camera), frame after frame."""
+    readers = [read_frames(p, "gray") for p in paths]
+    try:
+        while True:
+            frames = [next(r, None) for r in readers]
+            if all(f is None for f in frames):
+                return
+            if any(f is None for f in frames):
+                short = paths[[f is None for f in frames].index(True)]
+                raise InputError(f"{short}: ends before the other cameras' videos")
+            yield frames[0].time_s, [f.image for f in frames]
+    finally:
+        for r in readers:
+            r.close()
+
+
+def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, config: ReconstructConfig,
+                 progress: Progress | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """Detect and label the markers of every frame of the rig's videos (in the rig's order).
+
+    Returns labelled pixels (F, C, M, 2) (distorted, NaN where a marker was not found in a
+    view), frame times (F,) s, and the frame rate (Hz).
+    """
+    paths = [Path(p) for p in paths]
+    n_frames, rate_hz = _check_videos(paths, rig)
+    tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate)
+    times = np.empty(n_frames)
+    steps: Iterable = _frames_in_step(paths)
+    if progress is not None:
+        steps = progress(steps, n_frames, "markers")
+    count = 0
+    for time_s, images in steps:
+        if count < n_frames:
+            times[count] = time_s
+        count += 1
+        tracker.update([detect_markers(image, config.detect).centres for image in images])
+    if count != n_frames:
+        raise InputError(f"{paths[0]}: decoded {count} frames, the container says {n_frames}")
+    if not tracker.identified:
+        raise InputError(f"{paths[0].parent}: the marker set ({len(marker_set)} markers) was never found "
+                         "in the videos (no frame shows all of them in two or more cameras)")
+    return tracker.labelled_pixels(), times, rate_hz
+
+
+def triangulate_labelled(rig: Rig, labelled: np.ndarray, config: TriangulateConfig):
+    """Triangulate labelled pixels (F, C, M, 2): positions (F, M, 3), RMS error (F, M), views (F, M)."""
+    n_frames, n_cams, n_markers = labelled.shape[:3]
+    flat = labelled.transpose(1, 0, 2, 3).reshape(n_cams, n_frames * n_markers, 2)
+    tri = triangulate(rig, flat, config)
+    return (tri.points.reshape(n_frames, n_markers, 3), tri.reprojection_error.reshape(n_frames, n_markers),
+            tri.n_views.reshape(n_frames, n_markers))
+
+
+def reconstruct(videos: Mapping[str, str | Path] | Sequence[str | Path], rig: Rig, marker_set: MarkerSet,
+                config: ReconstructConfig | None = None, progress: Progress | None = None) -> MarkerTrajectories:
+    """3D trajectories of the marker set's markers from the videos of a calibrated rig.
+
+    videos: camera name -> video path, or paths in the rig's order. Positions are in the
+    rig's world frame (m), NaN where fewer than two views agree; `reproj_px` is the RMS
+    reprojection error over the views used, `n_views` their number. `progress`, if
+    given, wraps the frame loop: progress(iterable, total, label) -> iterable.
+    """
+    config = config or load_reconstruct_config()
+    paths = _ordered_videos(videos, rig)
+    labelled, times, rate_hz = track_videos(paths, rig, marker_set, config, progress)
+    positions, reproj, n_views = triangulate_labelled(rig, labelled, config.triangulate)
+    return MarkerTrajectories(marker_set.names, times, positions, reproj, n_views, rate_hz)
