@@ -52,7 +52,7 @@ CONVENTION = (
     "mandible pose relative to the skull, from the rest (closed-mouth) pose; skull frame {H} and "
     "mandible frame {M} are jawlab's anatomical frame (x anterior, y left, z superior, right-handed) "
     "carried by each bone, coincident at rest; x_mm, y_mm, z_mm: displacement of the reference point "
-    "({reference}) in {{H}}; rx_deg, ry_deg, rz_deg: extrinsic x-y-z Euler angles of the rotation from "
+    "(REFERENCE) in {H}; rx_deg, ry_deg, rz_deg: extrinsic x-y-z Euler angles of the rotation from "
     "rest, R = Rz(rz) Ry(ry) Rx(rx) (scipy Rotation.from_euler('xyz')); opening the mouth is a positive "
     "rotation about y, the opposite sign of the paper's Table III (opening -14 deg)"
 )

@@ -191,7 +191,12 @@ class HarmonicFit:
 def _fit_at(t: np.ndarray, y: np.ndarray, f: float, harmonics: int) -> tuple[np.ndarray, float]:
     w = 2 * np.pi * f * t[:, None] * np.arange(1, harmonics + 1)
     basis = np.hstack([np.ones((len(t), 1)), np.cos(w), np.sin(w)])
-    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    # Normal equations: the Fourier basis over many cycles is close to orthogonal, and this
+    # is an order of magnitude faster than an SVD-based lstsq inside the frequency search.
+    try:
+        coef = np.linalg.solve(basis.T @ basis, basis.T @ y)
+    except np.linalg.LinAlgError:
+        coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
     residual = y - basis @ coef
     total = np.sum((y - y.mean()) ** 2)
     return coef, (1.0 - np.sum(residual ** 2) / total) if total > 0 else float("nan")

@@ -25,12 +25,11 @@ class Synthetic:
     placed: np.ndarray         # (M, 3) the markers' true positions in the anatomical frame, m
 
 
-def chewing_pose(t, rest_s=1.0, chew_hz=1.2):
+def chewing_pose(t, rest_s=0.5, chew_hz=1.2):
     """(F, 6) jaw pose: zero during rest, then opening/closing with grinding."""
     s = np.clip(t - rest_s, 0, None)
     on = (t >= rest_s).astype(float)
-    # Smooth start so the rest segment joins the chewing without a kink.
-    ramp = on * (1 - np.exp(-s / 0.3))
+    ramp = on  # opening starts with zero slope (raised cosine)
     ph = 2 * np.pi * chew_hz * s
     open_ = 0.5 * (1 - np.cos(ph)) * ramp          # 0..1
     return np.stack([
@@ -53,7 +52,7 @@ def head_motion(t, amplitude=1.0):
 
 
 def make(marker_set, rate_hz=200.0, seconds=8.0, placement_sd=2e-3, noise_sd=5e-5, seed=0,
-         rest_s=1.0, chew_hz=1.2, head=1.0):
+         rest_s=0.5, chew_hz=1.2, head=1.0):
     rng = np.random.default_rng(seed)
     t = np.arange(int(rate_hz * seconds)) / rate_hz
     pose = chewing_pose(t, rest_s, chew_hz)

@@ -17,7 +17,7 @@ def marker_set(data_dir):
     return load_marker_set(data_dir / "markers.toml")
 
 
-def _solve(marker_set, s, rest_s=0.9):
+def _solve(marker_set, s, rest_s=0.45):
     templates = jaw.body_templates(s.positions, marker_set, jaw.rest_mask(s.time_s, 0.0, rest_s))
     poses = jaw.body_poses(s.positions, marker_set, templates)
     R, t = jaw.relative_transform(poses)
@@ -40,7 +40,7 @@ def test_misplaced_markers_keep_the_rotation_angle_and_a_zero_rest_pose(marker_s
     pose, templates, _ = _solve(marker_set, s)
     angle = lambda p: Rotation.from_euler("xyz", p[:, 3:]).magnitude()
     assert np.abs(angle(pose) - angle(s.pose)).max() < 1e-9
-    rest = s.time_s < 0.9
+    rest = s.time_s < 0.45
     assert np.abs(pose[rest]).max() < 1e-9
     placed_rms = np.sqrt(np.mean(np.sum((s.placed - marker_set.positions) ** 2, 1)))
     assert 0.3 * placed_rms < templates.anatomy_rms_m <= placed_rms + 1e-9
@@ -92,4 +92,4 @@ def test_bad_marker_input_is_one_clear_error(marker_set):
     s = synthetic.make(marker_set, seconds=2)
     s.positions[:200, 4] = np.nan
     with pytest.raises(InputError, match="jaw_left not seen in the rest segment"):
-        jaw.body_templates(s.positions, marker_set, jaw.rest_mask(s.time_s, 0, 0.9), "x")
+        jaw.body_templates(s.positions, marker_set, jaw.rest_mask(s.time_s, 0, 0.45), "x")

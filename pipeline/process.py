@@ -1,0 +1,280 @@
+"""`jawlab process SESSION [--out DIR]`: 3D markers to jaw pose, workspace and muscles.
+
+SESSION is a session folder (videos and calibration: reconstructed by `capture`), a
+C3D file (markers exported by Vicon or Qualisys, labels mapped onto the marker set), or
+a markers.parquet written before (the stages below are run again on its markers).
+The stages, each a module of pipeline/:
+  markers -> gaps (fill) -> jaw (skull and mandible frames, pose from rest)
+  -> filters (the paper's moving average, chewing-frequency check) -> workspace
+  -> muscles (lengths through the robot's leg kinematics, harmonic fits).
+Everything is computed before anything is written, so bad input leaves earlier results
+untouched; each file is then written atomically (pipeline.files).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from capture.markerset import MarkerSet, load_marker_set
+from capture.trajectories import MarkerTrajectories
+
+from . import filters, gaps, jaw, muscles, tables, workspace
+from .errors import InputError
+from .paths import DATA_DIR
+from .process_config import ProcessingConfig, load_processing_config
+from .progress import stage
+
+OUTPUT_FILES = ("markers.parquet", "jaw_pose_raw.parquet", "jaw_pose.parquet", "workspace.csv", "muscles.parquet")
+
+
+@dataclass
+class ProcessResult:
+    """Everything `jawlab process` computes, SI units (see each field)."""
+
+    source: str
+    marker_set: MarkerSet
+    markers: MarkerTrajectories           # as reconstructed / read, marker-set order, NaN where not seen
+    filled: gaps.GapFill                  # after gap filling, and how each sample came to be
+    templates: jaw.BodyTemplates
+    poses: jaw.BodyPoses                  # world poses of {H} and {M} (gap-filled markers)
+    time_s: np.ndarray                    # (F,)
+    pose_raw: np.ndarray                  # (F, 6) m, rad, before smoothing
+    pose: np.ndarray                      # (F, 6) after the configured smoothing
+    rest: np.ndarray                      # (F,) bool, the rest segment
+    rate_hz: float
+    chewing_hz: float
+    filter_description: str
+    workspace: pd.DataFrame
+    muscle_set: muscles.MuscleSet
+    muscle_lengths: np.ndarray            # (F, K) m, from the raw or smoothed pose (config.muscle_pose)
+    muscle_pose: str
+    part_lengths: np.ndarray              # (F, P) m, each part of each muscle (the lines drawn)
+    fits: list[muscles.HarmonicFit]
+    changes: list[dict]
+    missing: list[tuple[float, float, int]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def largest_change(self) -> dict:
+        return muscles.largest_change(self.changes)
+
+
+# --- the stages on 3D markers ----------------------------------------------------------------
+
+def smooth(pose: np.ndarray, rate_hz: float, config: ProcessingConfig) -> tuple[np.ndarray, str]:
+    """The configured smoothing of the pose and a one-line description of it."""
+    if config.filter_method == "butterworth":
+        out = filters.butterworth(pose, config.butterworth_cutoff_hz, rate_hz, config.butterworth_order)
+        return out, (f"zero-phase Butterworth, order {config.butterworth_order}, cutoff "
+                     f"{config.butterworth_cutoff_hz:g} Hz (sosfiltfilt, each run between gaps on its own)")
+    w = config.window_samples
+    return filters.moving_average(pose, w), (
+        f"centred moving average of {w} samples ({w / rate_hz:.3g} s at {rate_hz:g} Hz); at the ends and "
+        f"next to gaps the window shrinks to the samples that exist")
+
+
+def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_set: muscles.MuscleSet,
+                    config: ProcessingConfig, source: str, rest_s: tuple[float, float] | None = None) -> ProcessResult:
+    """Run the stages on labelled 3D markers (any order of names; the set's markers must be there)."""
+    index = jaw.check_markers(markers.names, marker_set, source)
+    markers = markers.select([markers.names[i] for i in index])
+    n = markers.n_frames
+    if n < 2:
+        raise InputError(f"{source}: {n} frame(s): nothing to process")
+    rate = float(markers.rate_hz)
+    if not np.isfinite(rate) or rate <= 0:
+        raise InputError(f"{source}: no valid frame rate")
+    time_s = markers.time_s
+
+    stage(f"{source}: filling gaps")
+    bodies = {b: [marker_set.names[i] for i in marker_set.index(b)] for b in ("skull", "mandible")}
+    filled = gaps.fill_gaps(markers.positions, marker_set.names, bodies,
+                            max(int(round(config.max_interpolated_s * rate)), 0), config.interpolation,
+                            config.rigid_fill, config.max_donors)
+
+    stage(f"{source}: fitting skull and mandible")
+    start, duration = rest_s if rest_s is not None else (config.rest_start_s, config.rest_duration_s)
+    rest = jaw.rest_mask(time_s, start, duration)
+    templates = jaw.body_templates(filled.positions, marker_set, rest, source)
+    poses = jaw.body_poses(filled.positions, marker_set, templates)
+    R, t = jaw.relative_transform(poses)
+    pose_raw = jaw.jaw_pose(R, t, marker_set.reference_point)
+    missing = jaw.missing_stretches(pose_raw, time_s)
+    if np.isnan(pose_raw).all():
+        raise InputError(f"{source}: the skull or the mandible cannot be fitted in any frame")
+
+    stage(f"{source}: smoothing")
+    warnings = []
+    chewing = filters.chewing_frequency(pose_raw[~rest], rate, config.chewing_band_hz)
+    pose, description = smooth(pose_raw, rate, config)
+    if config.filter_method == "moving_average":
+        warning = filters.attenuation_warning(config.window_samples, rate, chewing, config.max_attenuation)
+        if warning:
+            warnings.append(warning)
+
+    stage(f"{source}: workspace and muscles")
+    table = workspace.workspace(pose, source)
+    Rm, tm = jaw.pose_to_transform(pose if config.muscle_pose == "smoothed" else pose_raw, marker_set.reference_point)
+    part_lengths = muscles.part_lengths(muscle_set, tm, Rm)
+    lengths = part_lengths @ muscle_set.members.T
+    fits = [muscles.fit_harmonics(time_s[~rest], lengths[~rest, k], chewing, config.harmonics)
+            for k in range(lengths.shape[1])]
+    changes = muscles.length_changes(muscle_set.muscle_names, lengths)
+    return ProcessResult(source, marker_set, markers, filled, templates, poses, time_s, pose_raw, pose, rest,
+                         rate, chewing, description, table, muscle_set, lengths, config.muscle_pose, part_lengths, fits, changes,
+                         missing, warnings)
+
+
+# --- writing -----------------------------------------------------------------------------------
+
+def _pose_metadata(result: ProcessResult, smoothed: bool) -> dict[str, str]:
+    ms = result.marker_set
+    meta = {
+        "convention": jaw.CONVENTION.replace("REFERENCE", ms.reference_name),
+        "reference_point_mm": json.dumps([round(v * 1e3, 4) for v in ms.reference_point]),
+        "reference_name": ms.reference_name,
+        "euler": "xyz extrinsic (scipy from_euler('xyz')), R = Rz Ry Rx",
+        "ry_sign": workspace.SIGN_NOTE,
+        "rest_segment_s": json.dumps([float(result.time_s[result.rest][0]), float(result.time_s[result.rest][-1])]),
+        "templates": "each body's markers from the rest segment's mean shape, placed by a rigid fit of the "
+                     f"nominal marker set (nominal-to-subject RMS {result.templates.anatomy_rms_m * 1e3:.2f} mm)",
+        "source": result.source,
+        "rate_hz": f"{result.rate_hz:.9g}",
+        "missing": json.dumps(result.missing),
+        "smoothing": result.filter_description if smoothed else "none (raw)",
+        "chewing_hz": f"{result.chewing_hz:.4g}",
+    }
+    if smoothed and result.warnings:
+        meta["warnings"] = json.dumps(result.warnings)
+    return meta
+
+
+def write_results(result: ProcessResult, out_dir: str | Path) -> list[Path]:
+    """Write the five result files into `out_dir`, each atomically; returns their paths."""
+    out = Path(out_dir)
+    paths = [out / name for name in OUTPUT_FILES]
+    tables.write_markers(paths[0], result.markers, {
+        "source": result.source, "marker_set": json.dumps(list(result.marker_set.names)),
+        "gaps": json.dumps(result.filled.summary()),
+    })
+    tables.write_jaw_pose(paths[1], result.time_s, result.pose_raw, _pose_metadata(result, False))
+    tables.write_jaw_pose(paths[2], result.time_s, result.pose, _pose_metadata(result, True))
+    tables.write_workspace_csv(paths[3], result.workspace)
+    fits = {name: {"frequency_hz": f.frequency_hz, "harmonics": f.harmonics, "r2": f.r2, "mean_mm": f.mean * 1e3,
+                   "cos_mm": (f.cos * 1e3).tolist(), "sin_mm": (f.sin * 1e3).tolist()}
+            for name, f in zip(result.muscle_set.muscle_names, result.fits)}
+    tables.write_muscles(paths[4], result.time_s, result.muscle_set.muscle_names, result.muscle_lengths, {
+        "attachments": result.muscle_set.source,
+        "length": "straight line origin (skull) to insertion (mandible); a muscle is the mean of its parts",
+        "pose": ("the smoothed jaw pose (jaw_pose.parquet)" if result.muscle_pose == "smoothed"
+                 else "the raw jaw pose (jaw_pose_raw.parquet)"),
+        "harmonic_fits": json.dumps(fits),
+        "largest_change": json.dumps(result.largest_change),
+    })
+    return paths
+
+
+def report_lines(result: ProcessResult) -> list[str]:
+    """What a user reads after `jawlab process`: gaps, missing poses, smoothing, workspace, muscles."""
+    lines = [f"{result.source}: {result.markers.n_frames} frames at {result.rate_hz:g} Hz, "
+             f"{len(result.marker_set)} markers; rest segment {result.rest.sum()} frames; "
+             f"markers sit {result.templates.anatomy_rms_m * 1e3:.2f} mm RMS off the nominal layout"]
+    lines += [f"gaps: {line}" for line in result.filled.summary()]
+    for t0, t1, count in result.missing:
+        lines.append(f"no jaw pose from {t0:.3f} to {t1:.3f} s ({count} frames): too few skull or mandible markers")
+    lines.append(f"chewing frequency found in the data: {result.chewing_hz:.2f} Hz")
+    lines.append(f"smoothing: {result.filter_description}")
+    lines += [f"warning: {w}" for w in result.warnings]
+    lines.append(workspace.format_table(result.workspace, "Jaw workspace (smoothed pose)"))
+    lines.append(f"muscle lengths, harmonic series at {result.chewing_hz:.3f} Hz (refined per muscle):")
+    for name, fit, change in zip(result.muscle_set.muscle_names, result.fits, result.changes):
+        lines.append(f"  {name:<24} rest {change['rest_mm']:6.2f} mm, range {change['range_mm']:5.2f} mm "
+                     f"({change['range_pct']:4.1f} %), {fit.harmonics} harmonics at {fit.frequency_hz:.3f} Hz: "
+                     f"R^2 = {fit.r2:.4f}")
+    big = result.largest_change
+    lines.append(f"largest length change: {big['muscle']} ({big['range_mm']:.2f} mm, {big['range_pct']:.1f} %)")
+    return lines
+
+
+# --- inputs ------------------------------------------------------------------------------------
+
+def c3d_markers(path: Path, marker_set: MarkerSet, config: ProcessingConfig) -> MarkerTrajectories:
+    """A C3D file's markers renamed onto the marker set.
+
+    A marker matches a file label equal to its name or to one of its aliases in
+    [c3d.labels] of processing.toml, ignoring case and a "Subject:" prefix.
+    """
+    from capture.c3d import read_c3d
+
+    markers = read_c3d(path)
+    plain = {label.split(":")[-1].strip().lower(): label for label in markers.names}
+    chosen, absent = [], []
+    for name in marker_set.names:
+        wanted = [name, *config.c3d_labels.get(name, ())]
+        hit = next((plain[w.lower()] for w in wanted if w.lower() in plain), None)
+        (chosen if hit else absent).append(hit or name)
+    if absent:
+        raise InputError(f"{path}: no label for marker{'s' if len(absent) > 1 else ''} {', '.join(absent)} of the "
+                         f"marker set (labels in the file: {', '.join(markers.names[:12])}"
+                         f"{', ...' if len(markers.names) > 12 else ''}; aliases go in [c3d.labels] of processing.toml)")
+    selected = markers.select(chosen)
+    return MarkerTrajectories(marker_set.names, selected.time_s, selected.positions, selected.reproj_px,
+                              selected.n_views, selected.rate_hz)
+
+
+def session_markers(folder: Path, marker_set_path: Path | None = None):
+    """A session folder's reconstructed markers, its marker set, its rest segment (or None) and
+    its output folder default. Calibrates first when the folder has no cameras.toml."""
+    from capture.reconstruct import reconstruct
+
+    from .session import load_session
+
+    session = load_session(folder)
+    if not session.calibrated:
+        from .calibrate_session import calibrate
+
+        stage(f"{folder}: calibrating")
+        calibrate(session)
+        session = load_session(folder)
+    stage(f"{folder}: reconstructing markers")
+    markers = reconstruct(session)
+    return markers, session
+
+
+def run(args) -> int:
+    source = Path(args.session)
+    config = load_processing_config()
+    muscle_set = muscles.load_muscles(DATA_DIR / "muscles.toml")
+    if source.is_file() and source.suffix.lower() == ".c3d":
+        marker_set = load_marker_set(DATA_DIR / "markers.toml")
+        markers = c3d_markers(source, marker_set, config)
+        rest = None
+        out = Path(args.out) if args.out is not None else source.with_suffix("") / "out"
+    elif source.is_file() and source.suffix.lower() == ".parquet":
+        # Markers reconstructed before (a markers.parquet): run the stages again on them.
+        marker_set = load_marker_set(DATA_DIR / "markers.toml")
+        markers = tables.read_markers(source)
+        rest = None
+        out = Path(args.out) if args.out is not None else source.parent
+    elif source.is_dir():
+        markers, session = session_markers(source)
+        marker_set = session.marker_set
+        rest = getattr(session, "rest_s", None)
+        out = Path(args.out) if args.out is not None else source / "out"
+    else:
+        raise InputError(f"{source}: not a session folder, a .c3d file or a markers.parquet file")
+    result = process_markers(markers, marker_set, muscle_set, config, str(source), rest)
+    stage(f"writing {out}")
+    written = write_results(result, out)
+    # Rerun recording (engineer F): log `result` to out / "process.rrd" here, after the results exist.
+    for line in report_lines(result):
+        print(line)
+    print(f"written: {', '.join(str(p) for p in written)}")
+    sys.stdout.flush()
+    return 0

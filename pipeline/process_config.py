@@ -1,0 +1,91 @@
+"""The processing configuration (data/processing.toml): rest segment, gap filling,
+smoothing, muscle fits, C3D labels. Read with tomllib and validated here, so a wrong
+value is one clear error naming the file and the key."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import InputError
+from .paths import DATA_DIR
+
+DEFAULT_PATH = DATA_DIR / "processing.toml"
+
+
+@dataclass(frozen=True)
+class ProcessingConfig:
+    rest_start_s: float = 0.0
+    rest_duration_s: float = 0.5
+    max_interpolated_s: float = 0.1
+    interpolation: str = "cubic"
+    rigid_fill: bool = True
+    max_donors: int = 6
+    filter_method: str = "moving_average"
+    window_samples: int = 200
+    max_attenuation: float = 0.05
+    chewing_band_hz: tuple[float, float] = (0.3, 5.0)
+    butterworth_cutoff_hz: float = 6.0
+    butterworth_order: int = 4
+    harmonics: int = 6
+    muscle_pose: str = "raw"
+    #: our marker name -> C3D labels accepted for it (besides the name itself)
+    c3d_labels: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+
+def _get(doc: dict, path: Path, section: str, key: str, kind, default):
+    value = doc.get(section, {}).get(key, default)
+    ok = isinstance(value, kind) and not (kind in ((int, float), int) and isinstance(value, bool))
+    if not ok:
+        raise InputError(f"{path}: [{section}] {key} = {value!r} is not {kind.__name__ if isinstance(kind, type) else 'a number'}")
+    return value
+
+
+def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
+    """Read data/processing.toml (or `path`); missing keys take the defaults above."""
+    path = Path(path) if path is not None else DEFAULT_PATH
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    d = ProcessingConfig()
+    num = (int, float)
+    butter = doc.get("filter", {}).get("butterworth", {})
+    labels = doc.get("c3d", {}).get("labels", {})
+    if not isinstance(labels, dict) or not all(isinstance(v, list) and all(isinstance(s, str) for s in v)
+                                               for v in labels.values()):
+        raise InputError(f"{path}: [c3d.labels] must map each marker name to a list of labels")
+    band = doc.get("filter", {}).get("chewing_band_hz", list(d.chewing_band_hz))
+    if not (isinstance(band, list) and len(band) == 2 and 0 < band[0] < band[1]):
+        raise InputError(f"{path}: [filter] chewing_band_hz must be [low, high] Hz with 0 < low < high")
+    config = ProcessingConfig(
+        rest_start_s=float(_get(doc, path, "rest", "start_s", num, d.rest_start_s)),
+        rest_duration_s=float(_get(doc, path, "rest", "duration_s", num, d.rest_duration_s)),
+        max_interpolated_s=float(_get(doc, path, "gaps", "max_interpolated_s", num, d.max_interpolated_s)),
+        interpolation=str(_get(doc, path, "gaps", "interpolation", str, d.interpolation)),
+        rigid_fill=bool(_get(doc, path, "gaps", "rigid_fill", bool, d.rigid_fill)),
+        max_donors=int(_get(doc, path, "gaps", "max_donors", int, d.max_donors)),
+        filter_method=str(_get(doc, path, "filter", "method", str, d.filter_method)),
+        window_samples=int(_get(doc, path, "filter", "window_samples", int, d.window_samples)),
+        max_attenuation=float(_get(doc, path, "filter", "max_attenuation", num, d.max_attenuation)),
+        chewing_band_hz=(float(band[0]), float(band[1])),
+        butterworth_cutoff_hz=float(butter.get("cutoff_hz", d.butterworth_cutoff_hz)),
+        butterworth_order=int(butter.get("order", d.butterworth_order)),
+        harmonics=int(_get(doc, path, "muscles", "harmonics", int, d.harmonics)),
+        muscle_pose=str(_get(doc, path, "muscles", "pose", str, d.muscle_pose)),
+        c3d_labels={k: tuple(v) for k, v in labels.items()},
+    )
+    if config.interpolation not in ("cubic", "pchip", "linear"):
+        raise InputError(f"{path}: [gaps] interpolation must be cubic, pchip or linear")
+    if config.filter_method not in ("moving_average", "butterworth"):
+        raise InputError(f"{path}: [filter] method must be moving_average or butterworth")
+    if config.muscle_pose not in ("raw", "smoothed"):
+        raise InputError(f"{path}: [muscles] pose must be raw or smoothed")
+    if config.window_samples < 1 or config.harmonics < 1 or config.max_donors < 3:
+        raise InputError(f"{path}: window_samples and harmonics must be >= 1, max_donors >= 3")
+    if config.rest_duration_s <= 0:
+        raise InputError(f"{path}: [rest] duration_s must be positive")
+    return config

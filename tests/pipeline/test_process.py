@@ -1,0 +1,151 @@
+"""`jawlab process` end to end: markers in, the five result files out, checked against the
+known motion; bad input gives one clear error and keeps what was written before."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from capture.markerset import load_marker_set
+from capture.trajectories import MarkerTrajectories
+from pipeline import cli, filters, muscles, tables, workspace
+from pipeline.files import parquet_metadata
+from pipeline.process import OUTPUT_FILES
+from pipeline.process_config import load_processing_config
+from tests.pipeline import synthetic
+
+
+@pytest.fixture(scope="module")
+def marker_set(data_dir):
+    return load_marker_set(data_dir / "markers.toml")
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_processing_config()
+
+
+def _markers(s, marker_set):
+    rate = 1.0 / (s.time_s[1] - s.time_s[0])
+    return MarkerTrajectories(marker_set.names, s.time_s, s.positions, rate_hz=rate)
+
+
+def _rms_per_dof(pose, truth):
+    ok = np.isfinite(pose).all(axis=1)
+    rms = np.sqrt(np.mean((pose[ok] - truth[ok]) ** 2, axis=0))
+    return np.r_[rms[:3] * 1e3, np.degrees(rms[3:])]
+
+
+@pytest.fixture(scope="module")
+def processed(tmp_path_factory, marker_set):
+    """A known motion with head motion, seen with noise and gaps, processed by the CLI."""
+    s = synthetic.make(marker_set, rate_hz=500.0, seconds=10.0, noise_sd=1e-5, placement_sd=1e-3, seed=11)
+    s.positions[2000:2010, 4] = np.nan           # a short gap: interpolated
+    s.positions[3000:3100, 0] = np.nan           # a skull marker lost for 0.2 s: no pose there
+    folder = tmp_path_factory.mktemp("session")
+    tables.write_markers(folder / "markers_in.parquet", _markers(s, marker_set))
+    out = folder / "out"
+    assert cli.main(["process", str(folder / "markers_in.parquet"), "--out", str(out)]) == 0
+    return s, out
+
+
+def test_all_files_written_with_units_and_convention(processed):
+    _, out = processed
+    for name in OUTPUT_FILES:
+        assert (out / name).is_file()
+    meta = parquet_metadata(out / "jaw_pose.parquet")
+    assert "x-y-z" in meta["convention"] and "opposite sign" in meta["convention"]
+    assert '"x_mm": "mm"' in meta["units"] and '"rx_deg": "deg"' in meta["units"]
+    assert "moving average of 200 samples" in meta["smoothing"]
+    assert "lower incisor" in meta["convention"]
+
+
+def test_pose_matches_the_known_motion_and_the_gap_is_nan(processed, marker_set):
+    s, out = processed
+    time_s, raw = tables.read_jaw_pose(out / "jaw_pose_raw.parquet")
+    assert np.allclose(time_s, s.time_s)
+    assert np.isnan(raw[3000:3100]).all() and np.isfinite(raw[:3000]).all() and np.isfinite(raw[3100:]).all()
+    rms = _rms_per_dof(raw, s.pose)
+    assert (rms[:3] <= 0.2).all() and (rms[3:] <= 0.1).all(), rms
+    meta = parquet_metadata(out / "jaw_pose_raw.parquet")
+    assert "[6.0, 6.198, 100]" in meta["missing"]  # reported: first, last time, frames
+
+
+def test_workspace_matches_the_truths_with_the_same_filter(processed, config):
+    s, out = processed
+    truth = s.pose.copy()
+    truth[3000:3100] = np.nan  # the same frames have no pose
+    expected = workspace.workspace(filters.moving_average(truth, config.window_samples))
+    got = tables.read_workspace_csv(out / "workspace.csv")
+    diff = np.abs(got.to_numpy() - expected.to_numpy())
+    assert (diff[:, :3] <= 0.5).all() and (diff[:, 3:] <= 0.3).all(), diff
+
+
+def test_muscles_follow_the_truth_and_their_harmonic_series_fit(processed, marker_set, data_dir, config):
+    s, out = processed
+    time_s, names, lengths = tables.read_muscles(out / "muscles.parquet")
+    muscle_set = muscles.load_muscles(data_dir / "muscles.toml")
+    assert names == muscle_set.muscle_names
+    # Against lengths computed from the true pose, directly.
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_euler("xyz", s.pose[:, 3:]).as_matrix()
+    p = marker_set.reference_point
+    t = s.pose[:, :3] + p - R @ p
+    parts = np.linalg.norm(np.einsum("fij,kj->fki", R, muscle_set.insertions) + t[:, None] - muscle_set.origins, axis=-1)
+    truth = parts @ muscle_set.members.T
+    ok = np.isfinite(lengths).all(axis=1)
+    err = lengths[ok] - truth[ok]
+    assert np.sqrt(np.mean(err ** 2)) < 0.1e-3 and np.abs(err).max() < 0.5e-3
+    import json
+
+    fits = json.loads(parquet_metadata(out / "muscles.parquet")["harmonic_fits"])
+    for name in names:
+        assert fits[name]["harmonics"] == config.harmonics
+        assert fits[name]["frequency_hz"] == pytest.approx(1.2, abs=0.01)
+        assert fits[name]["r2"] >= 0.99
+    largest = json.loads(parquet_metadata(out / "muscles.parquet")["largest_change"])
+    ranges = np.nanmax(truth, axis=0) - np.nanmin(truth, axis=0)
+    assert largest["muscle"] == names[int(np.argmax(ranges))]
+
+
+def test_attenuation_warning_is_printed(tmp_path, marker_set, capsys):
+    s = synthetic.make(marker_set, rate_hz=250.0, seconds=6.0, seed=2)
+    tables.write_markers(tmp_path / "m.parquet", _markers(s, marker_set))
+    assert cli.main(["process", str(tmp_path / "m.parquet"), "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    gain = filters.moving_average_response(1.2, 200, 250.0)
+    assert "warning: the 200-sample moving average at 250 Hz" in out and f"passes {100 * gain:.0f} %" in out
+
+
+def _earlier_results(out):
+    out.mkdir(parents=True, exist_ok=True)
+    for name in OUTPUT_FILES:
+        (out / name).write_bytes(b"earlier result " + name.encode())
+
+
+def _unchanged(out):
+    return all((out / name).read_bytes() == b"earlier result " + name.encode() for name in OUTPUT_FILES)
+
+
+def test_corrupt_parquet_is_one_clear_error_and_keeps_earlier_results(tmp_path, capsys):
+    bad = tmp_path / "markers.parquet"
+    bad.write_bytes(b"PAR1 this is not a parquet file")
+    out = tmp_path / "out"
+    _earlier_results(out)
+    assert cli.main(["process", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "markers.parquet" in err[0] and "not a readable Parquet file" in err[0]
+    assert _unchanged(out)
+
+
+def test_markers_missing_from_the_marker_set_is_one_clear_error(tmp_path, marker_set, capsys):
+    s = synthetic.make(marker_set, rate_hz=200.0, seconds=2.0)
+    m = _markers(s, marker_set).select([n for n in marker_set.names if n != "chin"])
+    tables.write_markers(tmp_path / "m.parquet", m)
+    out = tmp_path / "out"
+    _earlier_results(out)
+    assert cli.main(["process", str(tmp_path / "m.parquet"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "has no marker chin of the marker set" in err[0]
+    assert _unchanged(out)
