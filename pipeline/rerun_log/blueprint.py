@@ -103,7 +103,8 @@ def robot_views(root: str = "/") -> tuple[rrb.Spatial3DView, list[rrb.TimeSeries
     series = [_ts("platform z", entity(root, "robot/z"), "mm"),
               _ts("contact force", entity(root, "robot/force"), "N"),
               _ts("leg lengths", entity(root, "robot/leg_lengths"), "mm"),
-              _ts("leg forces", entity(root, "robot/leg_forces"), "N")]
+              _ts("leg forces", entity(root, "robot/leg_forces"), "N"),
+              _ts("filter gain", entity(root, "robot/gain"))]
     return scene, series
 
 

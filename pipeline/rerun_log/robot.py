@@ -13,6 +13,7 @@ Entities (under `root`, default "/"; all in the base frame {B}, z up):
   robot/leg_forces               Scalars (N, 6) N
   robot/z                        Scalars (N, 3) mm: reference, modified reference, actual
   robot/force                    Scalars (N, 2) N: reference, contact
+  robot/gain                     Scalars (N,): the fuzzy-tuned impedance filter gain G
 
 The 3D entities are sampled at most every `display_dt` seconds of simulated time (the
 viewer need not draw every 0.5 ms step); the time series keep every step.
@@ -42,7 +43,8 @@ class RobotRun:
     time_s (N,); pose (N, 6) actual platform pose [x y z rx ry rz] in {B};
     reference_z, modified_z (N,) m: the reference and the impedance filter's modified reference;
     leg_lengths, leg_forces (N, 6) m and N; force, force_ref (N,) N: contact and reference force;
-    contact_z: the environment's surface height z_e (m), None when there is no contact surface.
+    contact_z: the environment's surface height z_e (m), None when there is no contact surface;
+    contact_point: (3,) the platform's contact point in {T} (m); gain: (N,) the fuzzy-tuned filter gain.
     """
 
     time_s: np.ndarray
@@ -54,6 +56,20 @@ class RobotRun:
     force: np.ndarray
     force_ref: np.ndarray
     contact_z: float | None = None
+    contact_point: np.ndarray | None = None
+    gain: np.ndarray | None = None
+
+
+def robot_run(result, surface=None) -> RobotRun:
+    """A RobotRun from a closed-loop run (replay.simulate.RunResult) and its contact surface
+    (replay.contact.Surface, or None)."""
+    return RobotRun(
+        time_s=result.time, pose=result.pose, reference_z=result.pose_ref[:, 2], modified_z=result.pose_mod[:, 2],
+        leg_lengths=result.leg_lengths, leg_forces=result.leg_forces, force=result.force, force_ref=result.force_ref,
+        contact_z=None if surface is None else float(surface.z),
+        contact_point=None if surface is None else np.asarray(surface.point, dtype=float),
+        gain=getattr(result, "gain", None),
+    )
 
 
 def _closed(points: np.ndarray) -> np.ndarray:
@@ -119,6 +135,10 @@ def log_robot_run(rec: rr.RecordingStream, run: RobotRun, base_points: np.ndarra
                 rr.Boxes3D(centers=[[0.0, 0.0, run.contact_z]], half_sizes=[[span / 2, span / 2, 0.0005]],
                            colors=[rgb((200, 120, 255), 70)], fill_mode="solid",
                            labels=["contact surface"]), static=True)
+    if run.contact_point is not None:
+        rec.log(entity(root, "robot/platform/contact_point"),
+                rr.Points3D([run.contact_point], colors=[rgb((200, 120, 255))], radii=[0.004],
+                            labels=["contact point"]), static=True)
     # Time series: every step.
     legs = [f"leg {k + 1}" for k in range(6)]
     for path, values, names, colors in (
@@ -132,3 +152,21 @@ def log_robot_run(rec: rr.RecordingStream, run: RobotRun, base_points: np.ndarra
         log_series_style(rec, entity(root, path), names, colors)
         rec.send_columns(entity(root, path), indexes=indexes(),
                          columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+    if run.gain is not None:
+        log_series_style(rec, entity(root, "robot/gain"), ["filter gain G"], [(120, 200, 120)])
+        rec.send_columns(entity(root, "robot/gain"), indexes=indexes(),
+                         columns=rr.Scalars.columns(scalars=np.asarray(run.gain, dtype=np.float64)))
+
+
+def write_replay_recording(path, run: RobotRun, base_points: np.ndarray, platform_points: np.ndarray,
+                           name: str = "") -> "Path":
+    """replay.rrd for one run, complete or absent (see recording.py)."""
+    from pathlib import Path
+
+    from .blueprint import replay_blueprint
+    from .recording import recording
+
+    path = Path(path)
+    with recording(path, replay_blueprint(), name=f"jawlab replay {name}".strip()) as rec:
+        log_robot_run(rec, run, base_points, platform_points)
+    return path

@@ -39,7 +39,7 @@ class SessionLog:
     jaw_raw, jaw_filtered: jaw_pose_raw / jaw_pose tables (time_s, x_mm ... rz_deg).
     workspace: Table III layout (rows min, max); reference_point: (3,) m in {H}.
     muscle_names, muscle_lengths_mm (F, K): the muscles; part_names, part_origins (P, 3) in {H},
-    part_insertions (P, 3) in {M}, part_lengths_mm (F, P): the lines drawn.
+    part_insertions (P, 3) in {M}: the lines drawn (one per part of a muscle).
     notes: markdown shown beside the workspace (settings, warnings).
     """
 
@@ -62,7 +62,6 @@ class SessionLog:
     part_names: Sequence[str] = ()
     part_origins: np.ndarray | None = None
     part_insertions: np.ndarray | None = None
-    part_lengths_mm: np.ndarray | None = None
     notes: str = ""
 
     @property
@@ -105,10 +104,13 @@ def log_session(rec: rr.RecordingStream, s: SessionLog, root: str = "/") -> None
     recon.log_workspace(rec, s.workspace, s.reference_point, title=f"Workspace {s.name}", root=root)
     if s.notes:
         recon.log_text(rec, "workspace/notes", s.notes, root)
-    if s.part_origins is not None and s.part_lengths_mm is not None:
+    if s.part_origins is not None:
+        # Drawn on the fitted bones (raw poses), so the lines stay on the meshes; coloured by
+        # the change of the length drawn. The muscle lengths below are the ones computed.
         endpoints = mus.muscle_endpoints(s.part_origins, s.part_insertions, s.skull_R, s.skull_t,
                                          s.mandible_R, s.mandible_t)
-        mus.log_muscle_lines(rec, s.part_names, endpoints, s.part_lengths_mm, frames, t, root=root)
+        drawn_mm = np.linalg.norm(endpoints[:, :, 1] - endpoints[:, :, 0], axis=-1) * 1e3
+        mus.log_muscle_lines(rec, s.part_names, endpoints, drawn_mm, frames, t, root=root)
     if s.muscle_lengths_mm is not None:
         mus.log_muscle_lengths(rec, s.muscle_names, s.muscle_lengths_mm, frames, t, root=root)
 
@@ -126,3 +128,38 @@ def write_process_recording(path: str | os.PathLike, s: SessionLog) -> Path:
     with recording(path, bp.process_blueprint(s.camera_names, s.eye()), name=f"jawlab process {s.name}") as rec:
         log_session(rec, s)
     return path
+
+
+def session_log(result, session=None, pixels: np.ndarray | None = None, name: str | None = None,
+                notes: str = "") -> SessionLog:
+    """A SessionLog from what `jawlab process` computed (pipeline.process.ProcessResult).
+
+    `session`: the session folder's description (pipeline.session; None for a C3D input):
+    its rig and videos are shown. `pixels`: the identified 2D detections (F, C, M, 2),
+    when the reconstruction kept them.
+    """
+    from .. import tables
+
+    ms = result.marker_set
+    rig = getattr(session, "rig", None) if session is not None else None
+    videos = {}
+    if session is not None:
+        videos = dict(getattr(session, "videos", {}) or {})
+    return SessionLog(
+        name=name or Path(str(result.source)).name,
+        markers=result.markers,
+        bodies=dict(zip(ms.names, ms.bodies)),
+        skull_R=result.poses.skull_R, skull_t=result.poses.skull_t,
+        mandible_R=result.poses.mandible_R, mandible_t=result.poses.mandible_t,
+        jaw_raw=tables.pose_to_frame(result.time_s, result.pose_raw),
+        jaw_filtered=tables.pose_to_frame(result.time_s, result.pose),
+        workspace=result.workspace,
+        reference_point=ms.reference_point,
+        rig=rig, videos=videos, pixels=pixels,
+        muscle_names=result.muscle_set.muscle_names,
+        muscle_lengths_mm=np.asarray(result.muscle_lengths) * 1e3,
+        part_names=result.muscle_set.part_names,
+        part_origins=result.muscle_set.origins,
+        part_insertions=result.muscle_set.insertions,
+        notes=notes,
+    )
