@@ -205,27 +205,15 @@ def report_lines(result: ProcessResult) -> list[str]:
 # --- inputs ------------------------------------------------------------------------------------
 
 def c3d_markers(path: Path, marker_set: MarkerSet, config: ProcessingConfig) -> MarkerTrajectories:
-    """A C3D file's markers renamed onto the marker set.
+    """A C3D file's markers renamed onto the marker set (capture.c3d.read_c3d).
 
-    A marker matches a file label equal to its name or to one of its aliases in
-    [c3d.labels] of processing.toml, ignoring case and a "Subject:" prefix.
+    Each marker is looked up under its label in [c3d.labels] of processing.toml, or
+    under its own name; a "Subject:" prefix and case are ignored.
     """
     from capture.c3d import read_c3d
 
-    markers = read_c3d(path)
-    plain = {label.split(":")[-1].strip().lower(): label for label in markers.names}
-    chosen, absent = [], []
-    for name in marker_set.names:
-        wanted = [name, *config.c3d_labels.get(name, ())]
-        hit = next((plain[w.lower()] for w in wanted if w.lower() in plain), None)
-        (chosen if hit else absent).append(hit or name)
-    if absent:
-        raise InputError(f"{path}: no label for marker{'s' if len(absent) > 1 else ''} {', '.join(absent)} of the "
-                         f"marker set (labels in the file: {', '.join(markers.names[:12])}"
-                         f"{', ...' if len(markers.names) > 12 else ''}; aliases go in [c3d.labels] of processing.toml)")
-    selected = markers.select(chosen)
-    return MarkerTrajectories(marker_set.names, selected.time_s, selected.positions, selected.reproj_px,
-                              selected.n_views, selected.rate_hz)
+    mapping = {name: config.c3d_labels.get(name, name) for name in marker_set.names}
+    return read_c3d(path, mapping, required=marker_set.names)
 
 
 def session_markers(folder: Path, marker_set_path: Path | None = None):

@@ -30,8 +30,9 @@ class ProcessingConfig:
     butterworth_order: int = 4
     harmonics: int = 6
     muscle_pose: str = "raw"
-    #: our marker name -> C3D labels accepted for it (besides the name itself)
-    c3d_labels: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    #: our marker name -> its label in C3D files (default: the name itself; a "Subject:"
+    #: prefix and case are ignored, see capture.c3d)
+    c3d_labels: dict[str, str] = field(default_factory=dict)
 
 
 def _get(doc: dict, path: Path, section: str, key: str, kind, default):
@@ -55,9 +56,8 @@ def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
     num = (int, float)
     butter = doc.get("filter", {}).get("butterworth", {})
     labels = doc.get("c3d", {}).get("labels", {})
-    if not isinstance(labels, dict) or not all(isinstance(v, list) and all(isinstance(s, str) for s in v)
-                                               for v in labels.values()):
-        raise InputError(f"{path}: [c3d.labels] must map each marker name to a list of labels")
+    if not isinstance(labels, dict) or not all(isinstance(v, str) for v in labels.values()):
+        raise InputError(f"{path}: [c3d.labels] must map marker names to C3D labels (strings)")
     band = doc.get("filter", {}).get("chewing_band_hz", list(d.chewing_band_hz))
     if not (isinstance(band, list) and len(band) == 2 and 0 < band[0] < band[1]):
         raise InputError(f"{path}: [filter] chewing_band_hz must be [low, high] Hz with 0 < low < high")
@@ -76,7 +76,7 @@ def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
         butterworth_order=int(butter.get("order", d.butterworth_order)),
         harmonics=int(_get(doc, path, "muscles", "harmonics", int, d.harmonics)),
         muscle_pose=str(_get(doc, path, "muscles", "pose", str, d.muscle_pose)),
-        c3d_labels={k: tuple(v) for k, v in labels.items()},
+        c3d_labels=dict(labels),
     )
     if config.interpolation not in ("cubic", "pchip", "linear"):
         raise InputError(f"{path}: [gaps] interpolation must be cubic, pchip or linear")

@@ -149,3 +149,31 @@ def test_markers_missing_from_the_marker_set_is_one_clear_error(tmp_path, marker
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "has no marker chin of the marker set" in err[0]
     assert _unchanged(out)
+
+
+def test_c3d_file_is_processed_through_its_labels(tmp_path, marker_set):
+    from capture.c3d import write_c3d
+
+    s = synthetic.make(marker_set, rate_hz=300.0, seconds=5.0, noise_sd=1e-5, placement_sd=1e-3, seed=4)
+    m = _markers(s, marker_set)
+    # As Vicon labels them: a subject prefix, upper case, in another order.
+    order = list(reversed(range(len(marker_set))))
+    labelled = MarkerTrajectories(tuple(f"Subject1:{marker_set.names[i].upper()}" for i in order), m.time_s,
+                                  m.positions[:, order], rate_hz=m.rate_hz)
+    write_c3d(tmp_path / "chew.c3d", labelled)
+    out = tmp_path / "out"
+    assert cli.main(["process", str(tmp_path / "chew.c3d"), "--out", str(out)]) == 0
+    time_s, raw = tables.read_jaw_pose(out / "jaw_pose_raw.parquet")
+    rms = _rms_per_dof(raw, s.pose)
+    assert (rms[:3] <= 0.2).all() and (rms[3:] <= 0.1).all(), rms
+    assert tables.read_markers(out / "markers.parquet").names == marker_set.names
+
+
+def test_c3d_without_the_needed_labels_is_one_clear_error(tmp_path, shared_data, capsys):
+    out = tmp_path / "out"
+    _earlier_results(out)
+    tennis = shared_data / "real/kineticstoolkit-c3d/kinematics_tennis_serve.c3d"
+    assert cli.main(["process", str(tennis), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "kinematics_tennis_serve.c3d" in err[0] and "forehead_center" in err[0]
+    assert _unchanged(out)
