@@ -239,6 +239,7 @@ def run(args) -> int:
     source = Path(args.session)
     config = load_processing_config()
     muscle_set = muscles.load_muscles(DATA_DIR / "muscles.toml")
+    session, pixels = None, None  # the session folder and its 2D detections, for the recording
     if source.is_file() and source.suffix.lower() == ".c3d":
         marker_set = load_marker_set(DATA_DIR / "markers.toml")
         markers = c3d_markers(source, marker_set, config)
@@ -260,9 +261,16 @@ def run(args) -> int:
     result = process_markers(markers, marker_set, muscle_set, config, str(source), rest)
     stage(f"writing {out}")
     written = write_results(result, out)
-    # Rerun recording (engineer F): log `result` to out / "process.rrd" here, after the results exist.
-    for line in report_lines(result):
+    # Rerun recording (pipeline.rerun_log), written last: complete or absent.
+    from .rerun_log.recording import open_hint
+    from .rerun_log.session import process_recording
+
+    stage(f"writing {out / 'process.rrd'}")
+    report = report_lines(result)
+    rrd = process_recording(out / "process.rrd", result, session, pixels, report)
+    for line in report:
         print(line)
-    print(f"written: {', '.join(str(p) for p in written)}")
+    print(f"written: {', '.join(str(p) for p in [*written, rrd])}")
+    print(open_hint(rrd))
     sys.stdout.flush()
     return 0

@@ -163,3 +163,11 @@ def session_log(result, session=None, pixels: np.ndarray | None = None, name: st
         part_insertions=result.muscle_set.insertions,
         notes=notes,
     )
+
+
+def process_recording(path: str | os.PathLike, result, session=None, pixels: np.ndarray | None = None,
+                      report: Sequence[str] = ()) -> Path:
+    """`jawlab process`'s recording: process.rrd from its result (see `session_log`), with the
+    report lines shown as notes. Complete or absent."""
+    notes = "\n".join(["```", *report, "```"]) if report else ""
+    return write_process_recording(path, session_log(result, session, pixels, notes=notes))
