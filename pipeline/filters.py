@@ -29,16 +29,30 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     if window == 1 or x.shape[0] == 0:
         return x.copy()
     missing = np.isnan(x)
-    kwargs = dict(size=window, axis=0, mode="constant", cval=0.0)
-    if not missing.any():
-        # The count of samples in each window depends on position only.
-        total = ndimage.uniform_filter1d(x, **kwargs)
-        count = ndimage.uniform_filter1d(np.ones(x.shape[0]), **kwargs)
-        return total / count.reshape((-1,) + (1,) * (x.ndim - 1))
-    total = ndimage.uniform_filter1d(np.where(missing, 0.0, x), **kwargs)
-    count = ndimage.uniform_filter1d((~missing).astype(float), **kwargs)
+    n = x.shape[0]
+    shape = (-1,) + (1,) * (x.ndim - 1)
+    h_left, h_right = window // 2, (window - 1) // 2
+    any_missing = bool(missing.any())
+    x0 = np.where(missing, 0.0, x) if any_missing else x
+    # uniform_filter1d's "nearest" mode (its fastest) pads with the end samples: near the
+    # ends, take the padding out again, leaving the sum of the samples that exist.
+    total = ndimage.uniform_filter1d(x0, window, axis=0, mode="nearest")
+    edge = np.r_[np.arange(min(h_left, n)), np.arange(max(n - h_right, min(h_left, n)), n)]
+    pad_left = np.maximum(h_left - edge, 0).reshape(shape)
+    pad_right = np.maximum(edge + h_right - (n - 1), 0).reshape(shape)
+    if not any_missing:
+        # Inside, every window is full and the filter's mean is right: fix the ends only.
+        total[edge] = (window * total[edge] - pad_left * x0[0] - pad_right * x0[-1]) / (window - pad_left - pad_right)
+        return total
+    total *= window
+    total[edge] -= pad_left * x0[0] + pad_right * x0[-1]
+    rows = missing.reshape(n, -1)
+    valid = ~rows[:, :1] if (rows == rows[:, :1]).all() else ~rows  # one count when whole samples miss
+    csum = np.concatenate([np.zeros((1, valid.shape[1])), np.cumsum(valid, axis=0)])
+    i = np.arange(n)
+    count = csum[np.minimum(i + h_right, n - 1) + 1] - csum[np.maximum(i - h_left, 0)]
     with np.errstate(invalid="ignore", divide="ignore"):
-        out = total / count
+        out = total / count.reshape(x.shape if count.shape[1] > 1 else (n,) + (1,) * (x.ndim - 1))
     out[missing] = np.nan
     return out
 

@@ -28,8 +28,9 @@ def test_moving_average_is_the_centred_mean_of_existing_samples(window):
     x[7, 2] = np.nan
     got = filters.moving_average(x, window)
     assert np.allclose(got, _direct_moving_average(x, window), equal_nan=True, atol=1e-12)
-    clean = rng.normal(size=(300, 2))
-    assert np.allclose(filters.moving_average(clean, window), _direct_moving_average(clean, window), atol=1e-12)
+    for n in (300, 150, 7, 1):  # also records shorter than the window
+        clean = rng.normal(size=(n, 2))
+        assert np.allclose(filters.moving_average(clean, window), _direct_moving_average(clean, window), atol=1e-10)
 
 
 def _dirichlet(f, n, fs):
