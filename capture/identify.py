@@ -247,8 +247,8 @@ def match_shape(candidates: np.ndarray, shape: np.ndarray, tol_m: float,
     measured = np.stack([dc[p, q], dc[q, r], dc[p, r]], axis=1)
     scale = (measured @ sides) / (sides @ sides)
     lo, hi = scale_range
-    ok = (scale >= lo) & (scale <= hi)
-    ok &= (np.abs(measured - np.clip(scale, lo, hi)[:, None] * sides) < tol_m).all(axis=1)
+    # the sides must match the anchor's at a scale inside the range (exactly 1 when rigid)
+    ok = (np.abs(measured - np.clip(scale, lo, hi)[:, None] * sides) < tol_m).all(axis=1)
     with_scale = hi > lo
     best: tuple | None = None
     for a, b, c in zip(p[ok], q[ok], r[ok]):

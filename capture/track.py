@@ -251,8 +251,10 @@ class MarkerTracker:
             gap[c, rows[ok]] = dist[rows[ok], cols[ok]]
         # a view much further from the prediction than the marker's other views took a
         # neighbouring blob (a reflection): drop it before it pulls the triangulation
-        with np.errstate(invalid="ignore"):
-            typical = np.nanmedian(np.where(np.isfinite(gap), gap, np.nan), axis=0)
+        ranked = np.sort(gap, axis=0)  # inf (no detection) last
+        count = np.isfinite(gap).sum(axis=0)
+        cols = np.arange(n_markers)
+        typical = 0.5 * (ranked[(count - 1).clip(0) // 2, cols] + ranked[count.clip(1) // 2 - (count == 0), cols])
         outlier = (chosen >= 0).sum(axis=0) >= 2
         far = outlier[None] & (gap > np.maximum(cfg.outlier_factor * typical, cfg.outlier_floor_px)[None])
         chosen[far] = -1

@@ -120,8 +120,8 @@ def triangulate_normalized(projections: np.ndarray, xn: np.ndarray, weights: np.
     for _ in range(1 + max(int(reweight_iterations), 0)):
         w = w0
         if X is not None:
-            depth = depth_rows @ X + depth_offset
             with np.errstate(divide="ignore", invalid="ignore"):
+                depth = depth_rows @ X + depth_offset
                 w = w0 / (depth * depth)
             w[~np.isfinite(w)] = 0.0
         np.multiply(w, r2, out=features[:, 0])
@@ -150,8 +150,9 @@ def undistort(rig: Rig, pixels: np.ndarray) -> np.ndarray:
 
 def reprojection_errors(rig: Rig, points: np.ndarray, pixels: np.ndarray) -> np.ndarray:
     """Distance in pixels between each view's observation and the point's projection, (C, N)."""
-    projected = rig.project(points)  # (C, N, 2)
-    return np.linalg.norm(projected - pixels, axis=-1)
+    with np.errstate(invalid="ignore"):  # NaN points (gaps) project to NaN
+        projected = rig.project(points)  # (C, N, 2)
+        return np.linalg.norm(projected - pixels, axis=-1)
 
 
 def _rms(errors: np.ndarray, used: np.ndarray) -> np.ndarray:

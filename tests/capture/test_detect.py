@@ -1,0 +1,105 @@
+"""Marker detection against discs drawn at known sub-pixel centres."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from capture.detect import detect_markers, detect_stream
+from capture.reconstruct import load_reconstruct_config
+from tests.capture.synthetic import draw_discs
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_reconstruct_config().detect
+
+
+def spread_centres(rng, n, margin=40, min_gap=60.0):
+    """n random centres in a 1280x720 image, at least min_gap apart."""
+    out = []
+    while len(out) < n:
+        c = rng.uniform([margin, margin], [1280 - margin, 720 - margin])
+        if all(np.hypot(*(c - o)) > min_gap for o in out):
+            out.append(c)
+    return np.array(out)
+
+
+def match_errors(found, truth):
+    d = np.linalg.norm(found[:, None] - truth[None], axis=-1)
+    return d.min(axis=0), d.min(axis=1)
+
+
+@pytest.mark.parametrize("radius", [2.5, 4.0, 6.0, 10.0])
+def test_subpixel_centres(config, radius):
+    rng = np.random.default_rng(int(radius * 10))
+    errors = []
+    for k in range(6):
+        truth = spread_centres(rng, 8)
+        image = draw_discs((720, 1280), truth, radius, level=rng.uniform(170, 240), noise=2.0,
+                           gradient=40, seed=k)
+        det = detect_markers(image, config)
+        assert len(det) == len(truth)
+        to_truth, _ = match_errors(det.centres, truth)
+        errors.append(to_truth)
+    errors = np.concatenate(errors)
+    assert np.sqrt(np.mean(errors ** 2)) < 0.05
+    assert errors.max() < 0.15
+
+
+def test_motion_blurred_marker_is_found_at_its_mean_position(config):
+    # a marker moving 6 px during the exposure: the average of 7 sub-exposure discs
+    start = np.array([400.3, 300.7])
+    path = start + np.linspace(0, 1, 7)[:, None] * np.array([6.0, 2.0])
+    frames = [draw_discs((720, 1280), p[None], 5.0, noise=0.0, seed=0).astype(float) for p in path]
+    image = np.clip(np.mean(frames, axis=0) + np.random.default_rng(1).normal(0, 2, (720, 1280)), 0, 255)
+    det = detect_markers(image.astype(np.uint8), config)
+    assert len(det) == 1
+    assert np.linalg.norm(det.centres[0] - path.mean(axis=0)) < 0.1
+
+
+def test_blobs_that_are_not_markers_are_rejected(config):
+    rng = np.random.default_rng(5)
+    markers = np.array([[200.2, 200.6], [900.7, 500.1]])
+    image = draw_discs((720, 1280), markers, 5.0, seed=2)
+    # a glint along an edge: a thin bright streak
+    cv2.line(image, (500, 100), (620, 130), 235, 3, cv2.LINE_AA)
+    # hot pixels: isolated single bright pixels
+    for x, y in rng.integers([0, 0], [1280, 720], (20, 2)):
+        image[y, x] = 255
+    # a large bright patch (a lamp, a window): far bigger than any marker
+    cv2.circle(image, (1100, 150), 45, 220, -1, cv2.LINE_AA)
+    # a dim, washed-out bump: above threshold but hardly brighter than its surroundings
+    cv2.circle(image, (300, 600), 30, 108, -1)
+    cv2.circle(image, (300, 600), 6, 125, -1, cv2.LINE_AA)
+    det = detect_markers(image, config)
+    assert len(det) == 2
+    to_truth, _ = match_errors(det.centres, markers)
+    assert to_truth.max() < 0.1
+
+
+def test_rgb_and_grey_agree(config):
+    grey = draw_discs((720, 1280), np.array([[640.4, 360.3]]), 6.0, seed=3)
+    rgb = np.repeat(grey[..., None], 3, axis=2)
+    np.testing.assert_allclose(detect_markers(rgb, config).centres, detect_markers(grey, config).centres)
+
+
+def test_empty_frame(config):
+    det = detect_markers(np.full((720, 1280), 30, np.uint8), config)
+    assert len(det) == 0 and det.centres.shape == (0, 2)
+
+
+def test_stream_pulls_one_frame_at_a_time(config):
+    pulled = []
+
+    def frames():
+        for k in range(1000):
+            pulled.append(k)
+            yield draw_discs((120, 160), np.array([[80.0 + k % 5, 60.0]]), 4.0, seed=k)
+
+    stream = detect_stream(frames(), config)
+    first = next(stream)
+    second = next(stream)
+    assert len(pulled) == 2  # nothing decoded ahead: memory does not grow with length
+    assert abs(second.centres[0, 0] - first.centres[0, 0] - 1.0) < 0.1
