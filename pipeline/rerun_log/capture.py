@@ -115,10 +115,9 @@ def log_detections(rec: rr.RecordingStream, camera: str, names: Sequence[str], p
     rec.send_columns(
         camera_entity(root, camera) + "/detections",
         indexes=capture_indexes(frames, time_s),
-        columns=rr.Points2D.columns(positions=kept, labels=labels, colors=colors,
-                                    radii=np.full(len(kept), 4.0, np.float32)).partition(counts),
+        columns=rr.Points2D.columns(positions=kept, labels=labels, colors=colors).partition(counts),
     )
-    rec.log(camera_entity(root, camera) + "/detections", rr.Points2D.from_fields(show_labels=True),
+    rec.log(camera_entity(root, camera) + "/detections", rr.Points2D.from_fields(show_labels=True, radii=[4.0]),
             static=True)
 
 
@@ -157,9 +156,9 @@ def log_markers(rec: rr.RecordingStream, markers: MarkerTrajectories, bodies: Ma
         entity(root, "world/markers"),
         indexes=indexes,
         columns=rr.Points3D.columns(positions=kept, labels=np.asarray(markers.names, dtype=object)[inst],
-                                    colors=colors, radii=np.full(len(kept), 0.003, np.float32)).partition(counts),
+                                    colors=colors).partition(counts),
     )
-    rec.log(entity(root, "world/markers"), rr.Points3D.from_fields(show_labels=True), static=True)
+    rec.log(entity(root, "world/markers"), rr.Points3D.from_fields(show_labels=True, radii=[0.003]), static=True)
     path = entity(root, "capture/reprojection_error")
     log_series_style(rec, path, markers.names, palette(len(markers.names)))
     rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=markers.reproj_px.astype(float)))

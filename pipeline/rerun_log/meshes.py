@@ -9,6 +9,7 @@ computation uses them.
 
 from __future__ import annotations
 
+import functools
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,31 +49,45 @@ class Mesh:
         return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
-def load_obj(path: str | Path) -> Mesh:
-    """Read the vertices and faces of a Wavefront OBJ file (polygons fanned into triangles)."""
-    path = Path(path)
-    vertices, triangles = [], []
+@functools.lru_cache(maxsize=16)
+def _load_obj_cached(path: str, mtime_ns: int) -> Mesh:
+    text_path = Path(path)
     try:
-        lines = path.read_text().splitlines()
+        lines = text_path.read_text().splitlines()
     except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    for line in lines:
-        parts = line.split()
-        if not parts:
-            continue
-        if parts[0] == "v":
-            vertices.append([float(x) for x in parts[1:4]])
-        elif parts[0] == "f":
-            idx = [int(p.split("/")[0]) for p in parts[1:]]
-            triangles += [[idx[0], idx[i], idx[i + 1]] for i in range(1, len(idx) - 1)]
-    if not vertices or not triangles:
-        raise InputError(f"{path}: no vertices or faces")
-    v = np.array(vertices, dtype=float)
-    f = np.array(triangles, dtype=np.int64)
+        raise InputError(f"{text_path}: no such file") from None
+    vertex_lines = [l[2:] for l in lines if l.startswith("v ")]
+    face_lines = [l[2:] for l in lines if l.startswith("f ")]
+    if not vertex_lines or not face_lines:
+        raise InputError(f"{text_path}: no vertices or faces")
+    try:
+        v = np.array(" ".join(vertex_lines).split(), dtype=float).reshape(len(vertex_lines), -1)[:, :3]
+        if not any("/" in l for l in face_lines) and all(len(l.split()) == 3 for l in face_lines):
+            f = np.array(" ".join(face_lines).split(), dtype=np.int64).reshape(-1, 3)
+        else:  # "v/vt/vn" corners or polygons: fan each face into triangles
+            tris = []
+            for l in face_lines:
+                idx = [int(p.split("/")[0]) for p in l.split()]
+                tris += [[idx[0], idx[i], idx[i + 1]] for i in range(1, len(idx) - 1)]
+            f = np.array(tris, dtype=np.int64)
+    except ValueError:
+        raise InputError(f"{text_path}: malformed vertex or face line") from None
     f = np.where(f < 0, f + len(v), f - 1)  # OBJ indices are 1-based; negative ones count from the end
     if f.min() < 0 or f.max() >= len(v):
-        raise InputError(f"{path}: a face refers to a vertex that does not exist")
-    return Mesh(path.stem, v, f)
+        raise InputError(f"{text_path}: a face refers to a vertex that does not exist")
+    v.flags.writeable = False
+    f.flags.writeable = False
+    return Mesh(text_path.stem, v, f)
+
+
+def load_obj(path: str | Path) -> Mesh:
+    """Read the vertices and faces of a Wavefront OBJ file (polygons fanned into triangles).
+
+    Read once per process and file version (the arrays are read-only)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    return _load_obj_cached(str(path.resolve()), path.stat().st_mtime_ns)
 
 
 def write_obj(path: str | Path, mesh: Mesh, header: str) -> None:

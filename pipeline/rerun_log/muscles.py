@@ -3,7 +3,6 @@ with the mandible and is coloured by its length change, and its length over time
 
 Entities (under `root`):
   world/muscles                LineStrips3D per frame (one strip per line: a muscle or a part of one)
-  muscles/lines/length         Scalars (F, P) mm, the length of each line drawn
   muscles/length               Scalars (F, K) mm, one line per muscle (a muscle = mean of its parts)
   muscles/length_change        Scalars (F, K) percent of the rest length (its first length)
 """
@@ -42,7 +41,6 @@ def log_muscle_lines(rec: rr.RecordingStream, names: Sequence[str], endpoints: n
 
     The colour is each line's change from `rest_mm` (default: its first length), red
     lengthening and blue shortening, full colour at the largest change of any line.
-    Their lengths are also logged, at `muscles/lines/length`.
     """
     lengths_mm = np.asarray(lengths_mm, dtype=float)
     rest_mm = _rest(lengths_mm) if rest_mm is None else np.asarray(rest_mm, dtype=float)
@@ -52,20 +50,18 @@ def log_muscle_lines(rec: rr.RecordingStream, names: Sequence[str], endpoints: n
     endpoints = np.asarray(endpoints, dtype=float)
     valid = np.isfinite(endpoints).all(axis=(2, 3))
     rows, inst = np.nonzero(valid)
-    rec.send_columns(
-        entity(root, "world/muscles"),
-        indexes=indexes,
-        columns=rr.LineStrips3D.columns(
-            strips=endpoints[rows, inst],
-            colors=diverging_colors(change_pct[rows, inst], scale),
-            labels=np.asarray(names, dtype=object)[inst],
-            radii=np.full(len(rows), 0.0012, np.float32),
-        ).partition(valid.sum(axis=1)),
-    )
-    rec.log(entity(root, "world/muscles"), rr.LineStrips3D.from_fields(show_labels=False), static=True)
-    path = entity(root, "muscles/lines/length")
-    log_series_style(rec, path, names, palette(len(names)))
-    rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=lengths_mm))
+    counts = valid.sum(axis=1)
+    whole = bool(np.isin(counts, (0, len(names))).all())
+    columns = dict(strips=endpoints[rows, inst], colors=diverging_colors(change_pct[rows, inst], scale))
+    if not whole:  # some frames lack some lines: the labels must follow the instances
+        columns["labels"] = np.asarray(names, dtype=object)[inst]
+    rec.send_columns(entity(root, "world/muscles"), indexes=indexes,
+                     columns=rr.LineStrips3D.columns(**columns).partition(counts))
+    # Per frame all lines or none: labels and radius once, matched to the lines by index.
+    static = dict(show_labels=False, radii=[0.0012])
+    if whole:
+        static["labels"] = list(names)
+    rec.log(entity(root, "world/muscles"), rr.LineStrips3D.from_fields(**static), static=True)
 
 
 def log_muscle_lengths(rec: rr.RecordingStream, names: Sequence[str], lengths_mm: np.ndarray,

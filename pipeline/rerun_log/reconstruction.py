@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pandas as pd
 import rerun as rr
+from scipy.spatial.transform import Rotation
 
 from .capture import entity
 from .common import (BONE_COLOR, MANDIBLE_COLOR, RAW_ALPHA, SKULL_COLOR, capture_indexes,
@@ -44,7 +45,7 @@ def log_body_pose(rec: rr.RecordingStream, body: str, rotation: np.ndarray, tran
     ok = np.isfinite(rotation).all(axis=(1, 2)) & np.isfinite(translation).all(axis=1)
     rotation = np.where(ok[:, None, None], rotation, np.eye(3))
     translation = np.where(ok[:, None], translation, 0.0)
-    columns = {"translation": translation, "mat3x3": rotation}
+    columns = {"translation": translation, "quaternion": Rotation.from_matrix(rotation).as_quat()}  # xyzw
     if not ok.all():
         columns["scale"] = np.where(ok[:, None], 1.0, 0.0) * np.ones((1, 3))
     rec.send_columns(entity(root, "world", body), indexes=capture_indexes(frames, time_s),

@@ -115,7 +115,8 @@ def log_robot_run(rec: rr.RecordingStream, run: RobotRun, base_points: np.ndarra
     pose = np.asarray(run.pose, dtype=float)[sel]
     R = Rotation.from_euler("xyz", pose[:, 3:]).as_matrix()
     rec.send_columns(entity(root, "robot/platform"), indexes=indexes(sel),
-                     columns=rr.Transform3D.columns(translation=pose[:, :3], mat3x3=R))
+                     columns=rr.Transform3D.columns(translation=pose[:, :3],
+                                                    quaternion=Rotation.from_matrix(R).as_quat()))
     top = np.einsum("nij,kj->nki", R, platform_points) + pose[:, None, :3]
     n = len(pose)
     strips = np.stack([np.broadcast_to(base_points, top.shape), top], axis=2)  # (n, 6, 2, 3)

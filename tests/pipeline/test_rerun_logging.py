@@ -199,7 +199,7 @@ def test_bodies_move_and_carry_their_meshes(session):
     for body, R, t in (("skull", session["Rs"], session["ts"]), ("mandible", session["Rm"], session["tm"])):
         tf = e[f"/world/{body}"]
         assert tf.num_rows == F
-        mats = np.array(tf.column("Transform3D:mat3x3")).reshape(F, 3, 3).transpose(0, 2, 1)
+        mats = Rotation.from_quat(np.array(tf.column("Transform3D:quaternion")).reshape(F, 4)).as_matrix()
         trans = np.array(tf.column("Transform3D:translation")).reshape(F, 3)
         ok = slice(None) if body == "mandible" else np.r_[0:20, 23:F]
         np.testing.assert_allclose(mats[ok], R[ok], atol=1e-6)
@@ -260,6 +260,7 @@ def test_muscles_follow_the_bones_and_colour_by_length_change(session):
     e = session["entities"]
     lines = e["/world/muscles"]
     assert lines.num_rows == F
+    assert lines.static["LineStrips3D:labels"] == ["masseter_left", "masseter_right"]
     strips = np.array(lines.column("LineStrips3D:strips"))  # (F, 2 muscles, 2 points, 3)
     np.testing.assert_allclose(strips[:, :, 0], session["o_w"], **F32)
     np.testing.assert_allclose(strips[:, :, 1], session["i_w"], **F32)

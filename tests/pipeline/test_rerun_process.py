@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from scipy.spatial.transform import Rotation
 
 from capture.markerset import load_marker_set
 from capture.trajectories import MarkerTrajectories
@@ -95,7 +96,7 @@ def test_bones_are_placed_where_the_head_truly_is(processed, written):
     s, _, _, _ = processed
     _, e = written
     skull = e["/world/skull"]
-    R = np.array(skull.column("Transform3D:mat3x3")).reshape(-1, 3, 3).transpose(0, 2, 1)
+    R = Rotation.from_quat(np.array(skull.column("Transform3D:quaternion")).reshape(-1, 4)).as_matrix()
     t = np.array(skull.column("Transform3D:translation")).reshape(-1, 3)
     ok = np.isfinite(R).all(axis=(1, 2))
     angle = np.degrees(np.arccos(np.clip((np.einsum("fij,fij->f", R[ok], s.skull_R[ok]) - 1) / 2, -1, 1)))
