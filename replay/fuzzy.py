@@ -71,6 +71,8 @@ class FuzzySystem:
     def __post_init__(self) -> None:
         # Plain-Python copies for the scalar path (attribute lookups on tuples/lists are its cost).
         object.__setattr__(self, "_grid", self.gain.universe.tolist())
+        object.__setattr__(self, "_scalar", (tuple(self.error.peaks), tuple(self.rate.peaks),
+                                             tuple(self.gain.peaks), self.rules, self._grid, len(self.terms)))
         object.__setattr__(self, "_np", _NumpyTables.build(self))
 
 
@@ -172,26 +174,23 @@ def evaluate(system: FuzzySystem, error: float, rate: float) -> float:
     """
     if error != error or rate != rate:
         raise ValueError("fuzzy block input is NaN")
-    i, ei0, ei1 = _fuzzify(system.error.peaks, error)
-    j, rj0, rj1 = _fuzzify(system.rate.peaks, rate)
-    rules = system.rules
-    cuts = [0.0] * len(system.terms)
+    epeaks, rpeaks, gpeaks, rules, grid, T = system._scalar
+    i, ei0, ei1 = _fuzzify(epeaks, error)
+    j, rj0, rj1 = _fuzzify(rpeaks, rate)
+    cuts = [0.0] * T
     for ii, mi in ((i, ei0), (i + 1, ei1)):
-        if mi <= 0.0:
-            continue
-        row = rules[ii]
-        for jj, mj in ((j, rj0), (j + 1, rj1)):
-            s = mi if mi < mj else mj
-            k = row[jj]
-            if s > cuts[k]:
-                cuts[k] = s
-    peaks = system.gain.peaks
-    grid = system._grid
+        if mi > 0.0:
+            row = rules[ii]
+            for jj, mj in ((j, rj0), (j + 1, rj1)):
+                s = mi if mi < mj else mj
+                k = row[jj]
+                if s > cuts[k]:
+                    cuts[k] = s
     area = moment = 0.0
-    for k in range(len(peaks) - 1):
+    for k in range(T - 1):
         ca, cb = cuts[k], cuts[k + 1]
         if ca > 0.0 or cb > 0.0:
-            a, m = _zone_moments(grid, peaks[k], peaks[k + 1], ca, cb)
+            a, m = _zone_moments(grid, gpeaks[k], gpeaks[k + 1], ca, cb)
             area += a
             moment += m
     return moment / area

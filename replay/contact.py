@@ -1,0 +1,80 @@
+"""The environment (paper eq. 9): a flat surface normal to z with a linear spring.
+
+The surface sits at z = z_e (the allowable workspace limit in z) and bounds the motion
+from above (side = +1: contact when the contact point rises past z_e) or from below
+(side = -1). In contact the environment pushes back along the normal with
+F_ez = k_ez * penetration (eq. 9), and nothing out of contact.
+
+The force is computed from the *actual* pose of the platform, at a contact point fixed in
+the platform frame: that is what a force sensor carrying the contact point reads (the
+reference pose, where the robot was told to be, does not enter). `sensor_wrench` gives
+the reading in the sensor's (platform) axes; the controller rotates it back with the
+platform's orientation, which returns the normal force F.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Surface:
+    """z: z_e in the base frame, m; side: +1 surface above, -1 below; stiffness: k_ez, N/m;
+    point: (3,) contact point in the platform frame {T}, m."""
+
+    z: float
+    side: int
+    stiffness: float
+    point: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        if self.side not in (1, -1):
+            raise ValueError(f"surface side must be +1 (above) or -1 (below), got {self.side}")
+        if not self.stiffness > 0:
+            raise ValueError(f"surface stiffness must be positive, got {self.stiffness}")
+
+
+def contact_points(surface: Surface, p: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(N, 3) contact points in the base frame for platform poses p (N, 3), R (N, 3, 3), m."""
+    return np.reshape(p, (-1, 3)) + np.reshape(R, (-1, 3, 3)) @ surface.point
+
+
+def penetration(surface: Surface, z: np.ndarray) -> np.ndarray:
+    """Signed depth (m) of contact-point heights z past the surface; > 0 in contact."""
+    return surface.side * (np.asarray(z, dtype=float) - surface.z)
+
+
+def contact_force(surface: Surface, z: np.ndarray) -> np.ndarray:
+    """Normal contact force (N, >= 0) at contact-point heights z (m): eq. 9, zero out of contact."""
+    return surface.stiffness * np.maximum(penetration(surface, z), 0.0)
+
+
+def contact_wrench(surface: Surface, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normal force (N,) N and the wrench (N, 6) [force, moment about the platform origin] the
+    surface applies ON the platform, base frame, for poses p (N, 3), R (N, 3, 3)."""
+    R = np.reshape(R, (-1, 3, 3))
+    offset = R @ surface.point
+    z = np.reshape(p, (-1, 3))[:, 2] + offset[:, 2]
+    F = contact_force(surface, z)
+    f = np.zeros((len(F), 3))
+    f[:, 2] = -surface.side * F  # pushes the platform back out of the surface
+    return F, np.hstack([f, np.cross(offset, f)])
+
+
+def sensor_wrench(R: np.ndarray, wrench: np.ndarray) -> np.ndarray:
+    """(N, 6) what a 6-axis sensor at the platform origin reads: the contact wrench (N, 6,
+    base frame) in platform axes."""
+    R = np.reshape(R, (-1, 3, 3))
+    w = np.reshape(wrench, (-1, 6))
+    Rt = np.transpose(R, (0, 2, 1))
+    return np.hstack([np.einsum("nij,nj->ni", Rt, w[:, :3]), np.einsum("nij,nj->ni", Rt, w[:, 3:])])
+
+
+def normal_force(surface: Surface, R: np.ndarray, reading: np.ndarray) -> np.ndarray:
+    """(N,) normal contact force (N) from a sensor reading (N, 6, platform axes): rotated back
+    to the base frame and projected on the surface normal, pointing out of the surface."""
+    R = np.reshape(R, (-1, 3, 3))
+    f = np.einsum("nij,nj->ni", R, np.reshape(reading, (-1, 6))[:, :3])
+    return -surface.side * f[:, 2]

@@ -1,0 +1,318 @@
+"""The controller (paper Sec. III, Figs. 3-5): PID per actuator, impedance filter, fuzzy-tuned gain.
+
+Signal flow each control step (one time step dt):
+
+  force sensor F  ──▶ rate of force dF/dt (filtered difference)
+  (F_ref - F, dF/dt) ──▶ fuzzy block ──▶ dG/dt ──▶ integrator ──▶ filter gain G      [fuzzy mode only]
+  G F_ref - F ──▶ impedance filter (eq. 8, z only) ──▶ offset d of the z reference
+  modified reference pose (z_r + s d, other axes as referenced) ──▶ IK ──▶ PID (eq. 7) ──▶ leg forces
+
+The impedance filter is eq. 8 along the surface normal s (+1 when the surface bounds z
+from above, -1 from below): M d'' + B d' + K d = G F_ref - F, with d the displacement of
+the modified reference *into* the surface. Pure impedance (Fig. 12) is G = 0: the
+reference yields to the contact force and the force settles at k_e K/(K + k_e)(z_r - z_e),
+whatever the reference force. With G the steady state needs K d = G F_ref - F for any d,
+so the filter alone cannot fix F; the fuzzy block therefore drives the *rate* of G (its
+output is dG/dt) and the integrator accumulates it. The integrator stops only when the
+fuzzy output is zero, which by the rule base's antisymmetry happens at zero force error
+and zero rate: the steady-state force error is zero whatever k_e, z_e and z_r are.
+Near the origin the rules act like e - dF/dt, so the loop is an incremental fuzzy PI on
+the force: integral action on the error, damping from the rate of force; far from it
+the rules saturate dG/dt, which bounds how fast the force can be driven.
+
+Inputs are normalised by the reference force (error / (s_e F_ref), rate / (s_r F_ref)),
+so one tuning serves every reference force; the scale factors are in data/control.toml
+with the reasoning behind their values. G only integrates while in contact (out of
+contact the force error says nothing about the surface and would wind the gain up).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import expm
+
+from .config import Section, read_toml
+from .fuzzy import FuzzySystem, FuzzyVariable, check_variable, evaluate, evaluate_batch
+
+#: The controller settings shipped with jawlab.
+DEFAULT_CONTROL = Path(__file__).resolve().parent.parent / "data" / "control.toml"
+
+
+@dataclass(frozen=True)
+class PidGains:
+    """Eq. 7, per actuator on leg length: p N/m, i N/(m s), d N s/m."""
+
+    p: float
+    i: float
+    d: float
+
+
+@dataclass(frozen=True)
+class ImpedanceParams:
+    """Eq. 8 / Table I along z: mass N s^2/m, damping N s/m, stiffness N/m."""
+
+    mass: float
+    damping: float
+    stiffness: float
+
+
+@dataclass(frozen=True)
+class Safety:
+    """The safety layer.
+
+    max_contact_force: N, the contact force is held below it. guard_fraction: the
+    modified reference is capped where the estimated force reaches this fraction of the
+    maximum (the rest is margin for the position loop's lag). stroke_margin: m, the
+    reference leg lengths stay this far inside the stroke limits.
+    """
+
+    max_contact_force: float
+    guard_fraction: float
+    stroke_margin: float
+
+    @property
+    def guard_force(self) -> float:
+        return self.guard_fraction * self.max_contact_force
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    """Everything in data/control.toml.
+
+    rate_time_constant: s, first-order low-pass on the differentiated force signal.
+    contact_threshold: N, the force above which the sensor reports contact.
+    time_step: s, the closed loop's step; dynamics_update_steps: how many steps M and c of
+    the robot model are held (replay.simulate); reference_time_step: s, the fine explicit
+    RK4 step the test compares it with.
+    """
+
+    source: str
+    pid: PidGains
+    impedance: ImpedanceParams
+    fuzzy: FuzzySystem
+    rate_time_constant: float
+    contact_threshold: float
+    safety: Safety
+    time_step: float
+    dynamics_update_steps: int
+    reference_time_step: float
+
+
+# --- eq. 7: PID on leg length -------------------------------------------------------------------
+
+def pid_forces(gains: PidGains, length_error: np.ndarray, rate_error: np.ndarray,
+               integral: np.ndarray) -> np.ndarray:
+    """Leg forces (..., 6) N, positive extending, from l_r - l_a (m), l_r' - l_a' (m/s)
+    and the integral of l_r - l_a (m s), all (..., 6) (eq. 7)."""
+    return gains.p * length_error + gains.d * rate_error + gains.i * integral
+
+
+# --- eq. 8: the impedance filter ----------------------------------------------------------------
+
+def impedance_discretisation(params: ImpedanceParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of M d'' + B d' + K d = F over a step dt (s).
+
+    Returns Phi (2, 2) and Gamma (2,) with [d, d']_{n+1} = Phi [d, d']_n + Gamma F_n.
+    Exact for a force held over the step, so the filter is stable and accurate at any dt.
+    """
+    A = np.array([[0.0, 1.0], [-params.stiffness / params.mass, -params.damping / params.mass]])
+    Bv = np.array([0.0, 1.0 / params.mass])
+    aug = np.zeros((3, 3))
+    aug[:2, :2] = A
+    aug[:2, 2] = Bv
+    E = expm(aug * dt)
+    return E[:2, :2].copy(), E[:2, 2].copy()
+
+
+def impedance_response(params: ImpedanceParams, force: np.ndarray, dt: float) -> np.ndarray:
+    """(N,) filter displacement d (m) for a force series (N,) N sampled every dt, from rest."""
+    Phi, Gam = impedance_discretisation(params, dt)
+    state = np.zeros(2)
+    out = np.empty(len(force))
+    for n, f in enumerate(np.asarray(force, dtype=float)):
+        out[n] = state[0]
+        state = Phi @ state + Gam * f
+    return out
+
+
+def filter_input(gain: float | np.ndarray, force_ref: float | np.ndarray,
+                 force: float | np.ndarray) -> float | np.ndarray:
+    """The impedance filter's input force G F_ref - F (N); G = 0 is pure impedance."""
+    return gain * force_ref - force
+
+
+# --- the fuzzy-tuned gain -----------------------------------------------------------------------
+
+def gain_rate(system: FuzzySystem, force_ref: float, error: float, rate: float) -> float:
+    """dG/dt (1/s) for one sample: the fuzzy block on the force error F_ref - F (N) and the
+    rate of force dF/dt (N/s), both normalised by the reference force."""
+    e = error / (system.error.scale * force_ref)
+    r = rate / (system.rate.scale * force_ref)
+    return system.gain.scale * evaluate(system, e, r)
+
+
+def gain_rate_batch(system: FuzzySystem, force_ref: np.ndarray, error: np.ndarray,
+                    rate: np.ndarray) -> np.ndarray:
+    """dG/dt (N,) for N samples; same as `gain_rate`."""
+    force_ref = np.asarray(force_ref, dtype=float)
+    e = np.asarray(error, dtype=float) / (system.error.scale * force_ref)
+    r = np.asarray(rate, dtype=float) / (system.rate.scale * force_ref)
+    return system.gain.scale * evaluate_batch(system, e, r)
+
+
+def rate_filter_step(rate: float | np.ndarray, force: float | np.ndarray, force_prev: float | np.ndarray,
+                     dt: float, time_constant: float) -> float | np.ndarray:
+    """Next estimate of dF/dt (N/s): the backward difference, low-passed (first order,
+    time constant s, backward Euler so any dt is stable)."""
+    alpha = dt / (time_constant + dt)
+    return rate + alpha * ((force - force_prev) / dt - rate)
+
+
+# --- the safety layer -----------------------------------------------------------------------------
+
+#: Below this penetration (m) the force guard's stiffness estimate is not trusted.
+GUARD_MIN_PENETRATION = 2e-4
+
+
+def force_guard_depth(force: float, penetration: float, guard_force: float, min_penetration: float) -> float:
+    """How deep (m, along the surface normal, from where contact began) the modified reference
+    may go so the force stays at or below `guard_force`: the surface stiffness is estimated as
+    the secant F / penetration. Infinite while the penetration is below `min_penetration` (m),
+    where the estimate is not yet reliable and the force is small anyway."""
+    if penetration > min_penetration and force > 0:
+        return guard_force * penetration / force
+    return math.inf
+
+
+class ForceLoop:
+    """The force side of the controller for one run, one sample per step, in plain floats.
+
+    Each `step` takes the sensed normal force F (N), the contact point's height along the
+    surface normal zeta = side * z (m), the reference force and the reference height and
+    rate along the normal, and returns the filter offset d (m, into the surface), its rate
+    d' (m/s) and whether the safety layer held the reference this step. Pure impedance
+    (fuzzy=False) keeps G = 0. The state (rate of force, G, filter, guard) lives here.
+    """
+
+    def __init__(self, settings: ControlSettings, fuzzy: bool, dt: float):
+        self.system = settings.fuzzy
+        self.fuzzy = fuzzy
+        self.dt = dt
+        Phi, Gam = impedance_discretisation(settings.impedance, dt)
+        self.phi = Phi.tolist()
+        self.gam = Gam.tolist()
+        self.time_constant = settings.rate_time_constant
+        self.threshold = settings.contact_threshold
+        self.guard = settings.safety.guard_force
+        self.rate = 0.0
+        self.force_prev = 0.0
+        self.gain = 0.0
+        self.delta = 0.0
+        self.ddelta = 0.0
+        self.touched = False
+        self.zeta_touch = 0.0
+        self.depth_cap = math.inf
+
+    def step(self, force: float, zeta: float, force_ref: float, zeta_ref: float,
+             dzeta_ref: float) -> tuple[float, float, bool]:
+        dt = self.dt
+        self.rate = rate_filter_step(self.rate, force, self.force_prev, dt, self.time_constant)
+        self.force_prev = force
+        contact = force > self.threshold
+        if contact and not self.touched:
+            self.touched = True
+            self.zeta_touch = zeta  # where the surface was found (conservative by < one step)
+        gain_before = self.gain
+        if self.fuzzy and contact and force_ref > 0:
+            self.gain += dt * gain_rate(self.system, force_ref, force_ref - force, self.rate)
+        f_in = filter_input(self.gain, force_ref, force)
+        (p00, p01), (p10, p11) = self.phi
+        g0, g1 = self.gam
+        d, dd = self.delta, self.ddelta
+        d, dd = p00 * d + p01 * dd + g0 * f_in, p10 * d + p11 * dd + g1 * f_in
+        held = False
+        if self.touched:
+            depth = force_guard_depth(force, zeta - self.zeta_touch, self.guard, GUARD_MIN_PENETRATION)
+            if depth < math.inf:
+                self.depth_cap = depth
+            d_max = self.zeta_touch + self.depth_cap - zeta_ref
+            if d > d_max:
+                held = True
+                d = d_max
+                dd = min(dd, -dzeta_ref)
+                self.gain = min(self.gain, gain_before)  # anti-windup: G may not grow while held
+        self.delta, self.ddelta = d, dd
+        return d, dd, held
+
+
+# --- data/control.toml --------------------------------------------------------------------------
+
+def _fuzzy_variable(sec: Section, name: str, n_terms: int) -> FuzzyVariable:
+    var = FuzzyVariable(name=name, peaks=tuple(sec.numbers("peaks")), resolution=sec.integer("resolution", low=3),
+                        scale=sec.number("scale", low=0.0, low_open=True))
+    problem = check_variable(var, n_terms)
+    if problem:
+        raise sec.fail("peaks" if "peak" in problem else "resolution", problem)
+    return var
+
+
+def load_control(path: str | Path | None = None) -> ControlSettings:
+    """Read and validate a controller TOML file (default data/control.toml).
+
+    Unknown keys, missing values, wrong types or non-physical values raise InputError
+    naming the file and the key.
+    """
+    path = Path(path) if path is not None else DEFAULT_CONTROL
+    doc = Section(path, read_toml(path, "controller TOML file"))
+    pid_s = doc.section("pid")
+    pid = PidGains(p=pid_s.number("p_n_per_m", low=0.0, low_open=True),
+                   i=pid_s.number("i_n_per_m_s", low=0.0),
+                   d=pid_s.number("d_n_s_per_m", low=0.0))
+    imp_s = doc.section("impedance")
+    imp = ImpedanceParams(mass=imp_s.number("mass_n_s2_per_m", low=0.0, low_open=True),
+                          damping=imp_s.number("damping_n_s_per_m", low=0.0),
+                          stiffness=imp_s.number("stiffness_n_per_m", low=0.0, low_open=True))
+
+    fz = doc.section("fuzzy")
+    terms = fz.strings("terms")
+    if len(terms) < 2 or len(set(terms)) != len(terms):
+        raise fz.fail("terms", "must be at least two distinct names")
+    rules_raw = fz.raw("rules")
+    if (not isinstance(rules_raw, list) or len(rules_raw) != len(terms)
+            or any(not isinstance(row, list) or len(row) != len(terms) for row in rules_raw)):
+        raise fz.fail("rules", f"must be {len(terms)} rows of {len(terms)} term names")
+    rules = []
+    for i, row in enumerate(rules_raw):
+        bad = [c for c in row if c not in terms]
+        if bad:
+            raise fz.fail("rules", f"row {i + 1} ({terms[i]}): unknown term {bad[0]!r}")
+        rules.append(tuple(terms.index(c) for c in row))
+    system = FuzzySystem(terms=tuple(terms),
+                         error=_fuzzy_variable(fz.section("force_error"), "force_error", len(terms)),
+                         rate=_fuzzy_variable(fz.section("rate_of_force"), "rate_of_force", len(terms)),
+                         gain=_fuzzy_variable(fz.section("gain_rate"), "gain_rate", len(terms)),
+                         rules=tuple(rules))
+
+    sensor = doc.section("force_sensor")
+    tau = sensor.number("rate_time_constant_s", low=0.0)
+    threshold = sensor.number("contact_threshold_n", low=0.0)
+
+    saf = doc.section("safety")
+    safety = Safety(max_contact_force=saf.number("max_contact_force_n", low=0.0, low_open=True),
+                    guard_fraction=saf.number("guard_fraction", low=0.0, high=1.0, low_open=True),
+                    stroke_margin=saf.number("stroke_margin_m", low=0.0))
+
+    sim = doc.section("simulation")
+    dt = sim.number("time_step_s", low=0.0, high=0.05, low_open=True)
+    every = sim.integer("dynamics_update_steps", low=1)
+    dt_ref = sim.number("reference_time_step_s", low=0.0, high=dt, low_open=True)
+    doc.finish()
+    if not math.isfinite(tau):
+        raise sensor.fail("rate_time_constant_s", "must be finite")
+    return ControlSettings(source=str(path), pid=pid, impedance=imp, fuzzy=system, rate_time_constant=tau,
+                           contact_threshold=threshold, safety=safety, time_step=dt,
+                           dynamics_update_steps=every, reference_time_step=dt_ref)

@@ -1,0 +1,217 @@
+"""Scenarios (data/scenarios/*.toml): what the robot is asked to do, and the metrics of a run.
+
+A scenario names the control mode (pure impedance, Fig. 12, or fuzzy-tuned impedance,
+Figs. 13-14), the reference force, the contact surface (eq. 9) and the platform's
+reference motion: it starts at rest at `start_z_m` (x, y and rotations at home), moves
+smoothly to `target_z_m` over `ramp_s`, with an optional sinusoid in z that fades in over
+the same ramp. With a jaw trajectory (`jawlab replay --trajectory`) that motion replaces
+the [reference] table. Every file is read strictly (config.Section): unknown keys and
+missing values are InputErrors naming the file and the key.
+
+Metrics (DESIGN.md, metrics.json): with F the contact force, F_ref the reference and
+"final" the mean force over the last `final_window_s` of the run,
+- steady_state_error_n: F_ref - final (signed: positive means the force stays short);
+- overshoot_pct: (max F - final) / final * 100, after first contact (0 if none);
+- settling_time_s: from first contact until F stays within +-2 % of final (None if it never does);
+- rms_error_n: RMS of F_ref - F from `transient_s` after the start to the end;
+- peak_force_n: max F.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .config import Section, read_toml
+from .contact import Surface
+from .errors import InputError
+
+CONTROL_MODES = ("fuzzy", "impedance")
+SIDES = {"above": 1, "below": -1}
+
+
+@dataclass(frozen=True)
+class ReferenceMotion:
+    """The platform's reference z motion (m, s, Hz); x, y and rotations stay at home."""
+
+    start_z: float
+    target_z: float
+    ramp: float
+    sine_amplitude: float = 0.0
+    sine_frequency: float = 0.0
+
+    def z(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """z (N,) m and dz/dt (N,) m/s at times t (N,) s."""
+        t = np.asarray(t, dtype=float)
+        if self.ramp > 0:
+            u = np.clip(t / self.ramp, 0.0, 1.0)
+            s = 0.5 - 0.5 * np.cos(np.pi * u)
+            ds = np.where((t > 0) & (t < self.ramp), 0.5 * np.pi / self.ramp * np.sin(np.pi * u), 0.0)
+        else:
+            s, ds = np.ones_like(t), np.zeros_like(t)
+        w = 2.0 * np.pi * self.sine_frequency
+        sine, dsine = self.sine_amplitude * np.sin(w * t), self.sine_amplitude * w * np.cos(w * t)
+        z = self.start_z + (self.target_z - self.start_z) * s + s * sine
+        dz = (self.target_z - self.start_z) * ds + ds * sine + s * dsine
+        return z, dz
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A scenario file, validated; SI units.
+
+    control: "fuzzy" or "impedance"; duration: s; force_ref: N (a step at force_step_time, s);
+    surface: the contact surface, or None to take it from a trajectory's workspace;
+    reference: the platform motion; transient, final_window: s, for the metrics;
+    time_step: s or None (the controller file's); control_file, robot_file: None for the defaults.
+    """
+
+    name: str
+    source: str
+    description: str
+    control: str
+    duration: float
+    force_ref: float
+    force_step_time: float
+    surface: Surface | None
+    surface_side: int
+    surface_stiffness: float
+    reference: ReferenceMotion | None
+    transient: float
+    final_window: float
+    time_step: float | None = None
+    control_file: Path | None = None
+    robot_file: Path | None = None
+    contact_point: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def with_surface(self, z: float | None = None, stiffness: float | None = None) -> Scenario:
+        """The same scenario with the surface at `z` (m) and/or of `stiffness` (N/m)."""
+        k = self.surface_stiffness if stiffness is None else stiffness
+        if z is None:
+            if self.surface is None:
+                raise InputError(f"{self.source}: the scenario has no contact surface height to keep")
+            z = self.surface.z
+        surface = Surface(z=float(z), side=self.surface_side, stiffness=float(k), point=self.contact_point)
+        return replace(self, surface=surface, surface_stiffness=float(k))
+
+    def force_reference(self, t: np.ndarray) -> np.ndarray:
+        """(N,) reference force, N, at times t (N,)."""
+        return np.where(np.asarray(t) >= self.force_step_time, self.force_ref, 0.0)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file."""
+    path = Path(path)
+    doc = Section(path, read_toml(path, "scenario TOML file"))
+    name = doc.string("name", path.stem)
+    description = doc.string("description", "")
+    control = doc.string("control", choices=CONTROL_MODES)
+    duration = doc.number("duration_s", low=0.0, low_open=True)
+    time_step = doc.number("time_step_s", None, low=0.0, low_open=True) if doc.has("time_step_s") else None
+    here = path.resolve().parent
+
+    def file_key(key: str) -> Path | None:
+        if not doc.has(key):
+            doc.raw(key, None)
+            return None
+        f = here / doc.string(key)
+        if not f.is_file():
+            raise doc.fail(key, f"no such file {f}")
+        return f
+
+    control_file = file_key("control_file")
+    robot_file = file_key("robot_file")
+
+    force = doc.section("force")
+    force_ref = force.number("reference_n", low=0.0, low_open=True)
+    step_time = force.number("step_time_s", 0.0, low=0.0)
+
+    contact = doc.section("contact")
+    side = SIDES[contact.string("side", choices=tuple(SIDES))]
+    stiffness = contact.number("stiffness_n_per_m", low=0.0, low_open=True)
+    point = np.array(contact.numbers("point_m", 3, [0.0, 0.0, 0.0]))
+    surface = None
+    if contact.has("surface_z_m"):
+        surface = Surface(z=contact.number("surface_z_m"), side=side, stiffness=stiffness, point=point)
+    else:
+        contact.raw("surface_z_m", None)
+
+    reference = None
+    ref = doc.section("reference", optional=True)
+    if ref is not None:
+        reference = ReferenceMotion(
+            start_z=ref.number("start_z_m", low=0.0, low_open=True),
+            target_z=ref.number("target_z_m", low=0.0, low_open=True),
+            ramp=ref.number("ramp_s", low=0.0),
+            sine_amplitude=ref.number("sine_amplitude_m", 0.0, low=0.0),
+            sine_frequency=ref.number("sine_frequency_hz", 0.0, low=0.0))
+
+    met = doc.section("metrics")
+    transient = met.number("transient_s", low=0.0)
+    final_window = met.number("final_window_s", low=0.0, low_open=True)
+    doc.finish()
+
+    if final_window > duration:
+        raise met.fail("final_window_s", f"is longer than the run ({duration:g} s)")
+    if step_time >= duration:
+        raise force.fail("step_time_s", f"is not before the end of the run ({duration:g} s)")
+    if reference is not None and surface is not None:
+        if surface.side * (reference.start_z - surface.z) > 0:
+            raise contact.fail("surface_z_m", f"the platform would start in contact (start_z_m {reference.start_z:g} m "
+                                              f"is past the surface at {surface.z:g} m); scenarios start out of contact")
+    return Scenario(name=name, source=str(path), description=description, control=control, duration=duration,
+                    force_ref=force_ref, force_step_time=step_time, surface=surface, surface_side=side,
+                    surface_stiffness=stiffness, reference=reference, transient=transient,
+                    final_window=final_window, time_step=time_step, control_file=control_file,
+                    robot_file=robot_file, contact_point=point)
+
+
+# --- metrics ------------------------------------------------------------------------------------
+
+def first_contact_index(force: np.ndarray, threshold: float = 0.0) -> int | None:
+    """Index of the first sample whose force exceeds `threshold` (N), or None."""
+    idx = np.flatnonzero(np.asarray(force) > threshold)
+    return int(idx[0]) if idx.size else None
+
+
+def force_metrics(time: np.ndarray, force: np.ndarray, force_ref: np.ndarray, transient: float,
+                  final_window: float, band: float = 0.02) -> dict:
+    """The force metrics of a run (module docstring): time (N,) s, force and force_ref (N,) N."""
+    time = np.asarray(time, dtype=float)
+    force = np.asarray(force, dtype=float)
+    force_ref = np.asarray(force_ref, dtype=float)
+    end = time[-1]
+    final_mask = time >= end - final_window
+    final = float(np.mean(force[final_mask]))
+    i0 = first_contact_index(force)
+    out = {
+        "steady_state_error_n": float(force_ref[-1] - final),
+        "overshoot_pct": 0.0,
+        "settling_time_s": None,
+        "rms_error_n": None,
+        "peak_force_n": float(np.max(force)),
+        "final_force_n": final,
+        "reference_force_n": float(force_ref[-1]),
+        "first_contact_s": None if i0 is None else float(time[i0]),
+    }
+    after = time >= transient
+    if np.any(after):
+        out["rms_error_n"] = float(np.sqrt(np.mean((force_ref[after] - force[after]) ** 2)))
+    if i0 is not None and final > 0:
+        out["overshoot_pct"] = max(0.0, float((np.max(force[i0:]) - final) / final * 100.0))
+        outside = np.flatnonzero(np.abs(force[i0:] - final) > band * abs(final))
+        if outside.size == 0:
+            out["settling_time_s"] = 0.0
+        elif i0 + outside[-1] + 1 < len(time):
+            out["settling_time_s"] = float(time[i0 + outside[-1] + 1] - time[i0])
+    return out
+
+
+def finite_or_none(value):
+    """JSON-safe number: NaN/inf become None."""
+    if value is None or isinstance(value, bool):
+        return value
+    return value if math.isfinite(value) else None

@@ -1,0 +1,437 @@
+"""The closed loop (paper Figs. 3-5): robot dynamics, PID on the legs, impedance filter,
+fuzzy-tuned gain, contact with the environment, safety layer.
+
+Plant: the task-space equations of replay.dynamics, M(X) t' + c(X, t) = J^T f + w, with f
+the PID leg forces (eq. 7) and w the contact wrench (eq. 9) on the platform.
+
+Time step. The PID is stiff on this light platform: the derivative term alone puts an
+eigenvalue of M^-1 J^T D J near -1100 1/s on the z axis (more on the rotations), so an
+explicit step goes unstable near 1 ms (DESIGN.md). The step here is *linearly implicit*
+in the P and D terms, the stiff part, and explicit in the rest (gravity, Coriolis, contact,
+the integral term): with A = M^-1 J^T,
+
+    (I + dt A (D + dt P) J) dV = dt (M^-1 (J^T f + w - c) - dt P A J V),   V += dV,
+
+then p += dt v, R = exp(dt w) R (semi-implicit Euler). It is stable for any dt the rest
+of the loop allows and first-order accurate. M and c are the robot model's own
+(replay.dynamics.mass_matrix, bias_forces); they change slowly with the pose and cost
+about 0.5 ms per evaluation from Python, so they are re-evaluated every
+`dynamics_update_steps` steps (J, the PID forces and the contact every step).
+tests/replay/test_simulate.py compares this with explicit RK4 at a fine step with M and c
+at every stage; the step in data/control.toml is the largest whose force trace stays
+within the tolerance stated there.
+
+Everything is vectorised over B independent runs sharing the robot, the controller,
+the time step and the duration (variants of one scenario run together for the price of
+about one); with one run the fuzzy block takes its scalar path.
+
+Safety layer (results say when it acted):
+- contact force: from first contact the surface height is known and its stiffness is
+  estimated as the secant F / penetration; the modified reference may not go deeper than
+  where that estimate reaches guard_fraction * max_contact_force (controller.force_guard_depth),
+  and the gain G may not grow while it is held there (anti-windup);
+- strokes: reference leg lengths are clamped stroke_margin inside the stroke limits.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .contact import Surface
+from .control import ControlSettings, ForceLoop
+from .dynamics import bias_forces, inverse_dynamics, mass_matrix
+from .errors import InputError
+from .kinematics import matrix_to_pose, pose_rates_to_twist, pose_to_matrix, skew
+from .limits import require_within_limits
+from .robot import Robot
+from .scenario import Scenario, force_metrics
+
+#: A platform speed (m/s or rad/s) beyond this means the integration blew up.
+MAX_SPEED = 100.0
+
+
+class SimulationDiverged(RuntimeError):
+    """The closed loop's state blew up (the step is too large for the integrator)."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A sampled reference motion: time (S,) s, pose (S, 6) and twist (S, 6) (SI, base frame)."""
+
+    time: np.ndarray
+    pose: np.ndarray
+    twist: np.ndarray
+
+
+@dataclass
+class RunResult:
+    """One run, sampled every step (S samples; sample n is the state at time[n] and the
+    control applied from it).
+
+    pose, pose_ref, pose_mod: (S, 6) actual, reference and modified reference (after the
+    impedance filter) platform poses; leg_lengths, leg_forces (S, 6) m, N; force,
+    force_ref (S,) N; gain (S,) the filter gain G; offset (S,) m the filter output d.
+    force_limited / stroke_limited: the safety layer held the force / clamped a stroke;
+    force_limited_s, stroke_limited_s: for how long (s). metrics: force_metrics plus
+    sim_seconds, wall_seconds, time_step_s, the limits and the extreme leg lengths.
+    """
+
+    scenario: str
+    time: np.ndarray
+    pose: np.ndarray
+    pose_ref: np.ndarray
+    pose_mod: np.ndarray
+    leg_lengths: np.ndarray
+    leg_forces: np.ndarray
+    force: np.ndarray
+    force_ref: np.ndarray
+    gain: np.ndarray
+    offset: np.ndarray
+    force_limited: bool
+    stroke_limited: bool
+    force_limited_s: float
+    stroke_limited_s: float
+    metrics: dict = field(default_factory=dict)
+
+
+# --- setting a run up -------------------------------------------------------------------------
+
+def motion_reference(robot: Robot, scenario: Scenario, dt: float) -> Reference:
+    """The scenario's own reference motion sampled every dt over its duration."""
+    if scenario.reference is None:
+        raise InputError(f"{scenario.source}: no [reference] motion and no trajectory given")
+    n = int(round(scenario.duration / dt)) + 1
+    t = np.arange(n) * dt
+    z, dz = scenario.reference.z(t)
+    pose = np.zeros((n, 6))
+    pose[:, :2] = robot.home_position[:2]
+    pose[:, 2] = z
+    twist = np.zeros((n, 6))
+    twist[:, 2] = dz
+    return Reference(t, pose, twist)
+
+
+def trajectory_reference(robot: Robot, time_s: np.ndarray, pose: np.ndarray, dt: float,
+                         source: str = "trajectory") -> Reference:
+    """A jaw pose trajectory replayed around the robot's home pose, resampled every dt.
+
+    time_s (N,) s increasing; pose (N, 6) [x, y, z, rx, ry, rz] m and rad relative to the
+    rest pose (the robot's home). Interpolated by cubic spline (its derivative gives the
+    twist). Raises InputError naming `source` if it is not finite, not increasing, or out
+    of reach of the legs.
+    """
+    from scipy.interpolate import CubicSpline
+
+    time_s = np.asarray(time_s, dtype=float)
+    pose = np.asarray(pose, dtype=float)
+    if len(time_s) < 4:
+        raise InputError(f"{source}: needs at least 4 samples, got {len(time_s)}")
+    if not (np.all(np.isfinite(time_s)) and np.all(np.isfinite(pose))):
+        bad = np.flatnonzero(~(np.isfinite(time_s) & np.all(np.isfinite(pose), axis=1)))
+        raise InputError(f"{source}: {bad.size} samples contain NaN or inf (first at row {bad[0]})")
+    if np.any(np.diff(time_s) <= 0):
+        raise InputError(f"{source}: time_s must be strictly increasing")
+    t = time_s[0] + np.arange(int(np.floor((time_s[-1] - time_s[0]) / dt + 1e-9)) + 1) * dt
+    spline = CubicSpline(time_s, pose, axis=0)
+    sampled = spline(t)
+    sampled[:, :3] += robot.home_position
+    p, R = pose_to_matrix(sampled)
+    require_within_limits(robot, p, R, source)
+    twist, _ = pose_rates_to_twist(sampled, spline(t, 1))
+    return Reference(t - t[0], sampled, twist)
+
+
+@dataclass
+class _Batch:
+    """Per-run constants of a batch, arrays over runs (B,)."""
+
+    fuzzy: np.ndarray
+    side: np.ndarray
+    surface_z: np.ndarray
+    stiffness: np.ndarray
+    point: np.ndarray  # (B, 3)
+    force_ref: np.ndarray  # (B, S)
+
+
+def _batch(scenarios: list[Scenario], time: np.ndarray) -> _Batch:
+    for s in scenarios:
+        if s.surface is None:
+            raise InputError(f"{s.source}: contact.surface_z_m is missing (and no trajectory workspace gives it)")
+    return _Batch(
+        fuzzy=np.array([s.control == "fuzzy" for s in scenarios]),
+        side=np.array([float(s.surface.side) for s in scenarios]),
+        surface_z=np.array([s.surface.z for s in scenarios]),
+        stiffness=np.array([s.surface.stiffness for s in scenarios]),
+        point=np.array([s.surface.point for s in scenarios], dtype=float),
+        force_ref=np.stack([s.force_reference(time) for s in scenarios]),
+    )
+
+
+def _check(robot: Robot, settings: ControlSettings, scenarios: list[Scenario]) -> None:
+    guard = settings.safety.guard_force
+    for s in scenarios:
+        if s.force_ref >= guard:
+            raise InputError(f"{s.source}: force.reference_n {s.force_ref:g} N is not below the safety layer's "
+                             f"guard ({settings.safety.guard_fraction:g} x {settings.safety.max_contact_force:g} N "
+                             f"in {settings.source})")
+    if settings.pid.p <= 0:
+        raise InputError(f"{settings.source}: pid.p_n_per_m must be positive")
+
+
+# --- the loop -----------------------------------------------------------------------------------
+
+def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list[Scenario],
+             references: Reference | list[Reference] | None = None, dt: float | None = None,
+             dynamics_update_steps: int | None = None, integrator: str = "semi-implicit") -> list[RunResult]:
+    """Run B scenarios (same duration and step) in one vectorised closed loop.
+
+    references: one per scenario (default: each scenario's own motion); dt: the step (default
+    the scenario's, else the controller file's); integrator: "semi-implicit" (the fast
+    step, module docstring) or "rk4" (explicit RK4 with M and c at every stage: the
+    fine-step reference) or "explicit" (the same step without the implicit terms, to show
+    why they are there). Returns one RunResult per scenario; raises SimulationDiverged if
+    the state blows up.
+    """
+    if isinstance(scenarios, Scenario):
+        scenarios = [scenarios]
+    if dt is None:
+        dt = scenarios[0].time_step or settings.time_step
+    if dynamics_update_steps is None:
+        dynamics_update_steps = settings.dynamics_update_steps
+    if references is None:
+        references = [motion_reference(robot, s, dt) for s in scenarios]
+    elif isinstance(references, Reference):
+        references = [references]
+    if len({len(r.time) for r in references}) != 1:
+        raise ValueError("runs batched together must have the same number of steps")
+    _check(robot, settings, scenarios)
+    wall0 = _time.perf_counter()
+    time = references[0].time
+    batch = _batch(scenarios, time)
+    if integrator == "semi-implicit":
+        rec = _run(robot, settings, batch, references, dt, dynamics_update_steps, rk4=False)
+    elif integrator == "rk4":
+        rec = _run(robot, settings, batch, references, dt, 1, rk4=True)
+    elif integrator == "explicit":
+        rec = _run(robot, settings, batch, references, dt, dynamics_update_steps, rk4=False, explicit=True)
+    else:
+        raise ValueError(f"unknown integrator {integrator!r}")
+    wall = _time.perf_counter() - wall0
+    out = []
+    for b, s in enumerate(scenarios):
+        m = force_metrics(time, rec["force"][b], batch.force_ref[b], s.transient, s.final_window)
+        lengths = rec["lengths"][b]
+        m.update({
+            "sim_seconds": float(time[-1]),
+            "wall_seconds": wall,
+            "time_step_s": dt,
+            "runs_in_batch": len(scenarios),
+            "force_limited": bool(rec["force_limited"][b].any()),
+            "stroke_limited": bool(rec["stroke_limited"][b].any()),
+            "max_contact_force_n": settings.safety.max_contact_force,
+            "min_leg_length_m": float(lengths.min()),
+            "max_leg_length_m": float(lengths.max()),
+        })
+        out.append(RunResult(
+            scenario=s.name, time=time, pose=matrix_to_pose(rec["p"][b], rec["R"][b]),
+            pose_ref=references[b].pose, pose_mod=rec["pose_mod"][b], leg_lengths=lengths,
+            leg_forces=rec["forces"][b], force=rec["force"][b], force_ref=batch.force_ref[b],
+            gain=rec["gain"][b], offset=rec["offset"][b],
+            force_limited=m["force_limited"], stroke_limited=m["stroke_limited"],
+            force_limited_s=float(rec["force_limited"][b].sum() * dt),
+            stroke_limited_s=float(rec["stroke_limited"][b].sum() * dt), metrics=m))
+    return out
+
+
+def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: list[Reference], dt: float,
+         update_every: int, rk4: bool, explicit: bool = False) -> dict:
+    B = len(references)
+    S = len(references[0].time)
+    pid, safety = settings.pid, settings.safety
+    Pg, Ig, Dg = pid.p, pid.i, pid.d
+    a_pts = robot.base_points  # (6, 3)
+    b_pts = robot.platform_points
+    b_skew = skew(b_pts)  # (6, 3, 3): b x w = b_skew @ w
+    lo, hi = robot.stroke_min + safety.stroke_margin, robot.stroke_max - safety.stroke_margin
+    side = batch.side
+    loops = [ForceLoop(settings, bool(batch.fuzzy[b]), dt) for b in range(B)]
+
+    # The reference legs, precomputed over the run. The filter only shifts the reference
+    # along z by s d, so with v0 the leg vectors and pv0 the platform points' velocities of
+    # the unmodified reference, |v|^2 = |v0|^2 + 2 s d v0_z + d^2 and
+    # v.pv = v0.pv0 + s d pv0_z + s d' v0_z + d d': per step, one (2, 5) @ (5, 6) product
+    # with the rows of Q = [|v0|^2, v0_z, 1, v0.pv0, pv0_z].
+    ref_pose = np.stack([r.pose for r in references])  # (B, S, 6)
+    ref_twist = np.stack([r.twist for r in references])
+    p_ref, R_ref = pose_to_matrix(ref_pose.reshape(-1, 6))
+    r_ref = b_pts @ np.swapaxes(R_ref, 1, 2)  # (B*S, 6, 3)
+    v0 = (p_ref[:, None, :] + r_ref - a_pts).reshape(B, S, 6, 3)
+    tw = ref_twist.reshape(-1, 6)
+    pv0 = (tw[:, None, :3] + np.cross(tw[:, None, 3:], r_ref)).reshape(B, S, 6, 3)
+    Q = np.stack([np.sum(v0 * v0, axis=-1), v0[..., 2], np.ones((B, S, 6)), np.sum(v0 * pv0, axis=-1),
+                  pv0[..., 2]], axis=2).transpose(1, 0, 2, 3).copy()  # (S, B, 5, 6)
+    zeta_ref = (side[:, None] * ref_pose[:, :, 2]).T.tolist()  # (S, B) reference height along the normal
+    dzeta_ref = (side[:, None] * ref_twist[:, :, 2]).T.tolist()
+    force_ref = batch.force_ref.T.tolist()
+    side_l = side.tolist()
+    zs_l = batch.surface_z.tolist()
+    k_l = batch.stiffness.tolist()
+    point = batch.point[..., None]  # (B, 3, 1)
+    has_point = bool(np.any(batch.point != 0))
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+    # Initial state: at rest on the reference's first pose, the PID integrators holding it.
+    p, R = pose_to_matrix(ref_pose[:, 0])
+    V = np.zeros((B, 6))
+    sigma = inverse_dynamics(robot, p, R, V, V) / Ig if Ig > 0 else np.zeros((B, 6))
+
+    # Each step's arrays are new objects, so the records keep references and stack at the end.
+    rec_p, rec_R, rec_len, rec_f, rec_F, rec_G, rec_d, rec_held = [], [], [], [], [], [], [], []
+    stroke_limited = np.zeros((B, S), dtype=bool)
+    eye6 = np.eye(6)
+    K_step = Minv = c = None
+    runs = list(zip(loops, side_l, zs_l, k_l))
+    for n in range(S):
+        # Actual legs (eqs. 2-4): r = R b, unit vectors u, J = [u, r x u], with
+        # r x u = R (b x R^T u).
+        Rt = np.swapaxes(R, 1, 2)
+        r = b_pts @ Rt  # (B, 6, 3)
+        legs = r + (p[:, None, :] - a_pts)
+        length = np.sqrt((legs * legs).sum(-1))
+        u = legs / length[..., None]
+        ru = (b_skew @ (u @ R)[..., None])[..., 0] @ Rt
+        J = np.concatenate([u, ru], axis=-1)  # (B, 6, 6)
+        ldot = (J @ V[..., None])[..., 0]
+        if has_point:
+            offset_c = (R @ point)[..., 0]  # (B, 3) contact point offset, base frame
+            zc = (p[:, 2] + offset_c[:, 2]).tolist()
+        else:
+            offset_c = None
+            zc = p[:, 2].tolist()
+
+        # Contact (eq. 9) from the actual pose, and the force side of the controller.
+        coefs, Fs, ds, helds, wz = [], [], [], [], []
+        zr, dzr, fr = zeta_ref[n], dzeta_ref[n], force_ref[n]
+        for b, (loop, s_b, z_e, k_e) in enumerate(runs):
+            Fb = k_e * max(s_b * (zc[b] - z_e), 0.0)
+            d, dd, h = loop.step(Fb, s_b * zc[b], fr[b], zr[b], dzr[b])
+            coefs.append(((1.0, 2.0 * s_b * d, d * d, 0.0, 0.0), (0.0, s_b * dd, d * dd, 1.0, s_b * d)))
+            Fs.append(Fb)
+            ds.append(d)
+            helds.append(h)
+            wz.append(-s_b * Fb)
+
+        # Modified reference legs; strokes clamped inside their limits.
+        lv = np.array(coefs) @ Q[n]  # (B, 2, 6): |v|^2 and v.pv
+        l_ref = np.sqrt(lv[:, 0])
+        ldot_ref = lv[:, 1] / l_ref
+        if np.abs(l_ref - mid).max() > half:
+            clamped = np.abs(l_ref - mid) > half
+            l_ref = np.clip(l_ref, lo, hi)
+            ldot_ref = np.where(clamped, 0.0, ldot_ref)
+            stroke_limited[:, n] = clamped.any(axis=1)
+
+        # PID (eq. 7) and the contact wrench on the platform (a force along z at the contact point).
+        err = l_ref - length
+        f = Pg * err + Dg * (ldot_ref - ldot) + Ig * sigma
+        w = np.zeros((B, 6))
+        w[:, 2] = wz
+        if has_point:
+            w[:, 3] = offset_c[:, 1] * w[:, 2]
+            w[:, 4] = -offset_c[:, 0] * w[:, 2]
+
+        rec_p.append(p)
+        rec_R.append(R)
+        rec_len.append(length)
+        rec_f.append(f)
+        rec_F.append(Fs)
+        rec_G.append([loop.gain for loop in loops])
+        rec_d.append(ds)
+        rec_held.append(helds)
+        if n == S - 1:
+            break
+
+        if rk4:
+            p, R, V, sigma = _rk4_step(robot, batch, p, R, V, sigma, l_ref, ldot_ref, dt, Pg, Ig, Dg)
+            continue
+        # The linearly implicit step (module docstring). M, c and the matrix
+        # W = I + dt M^-1 J^T (D + dt P) J of the implicit solve are refreshed every
+        # `update_every` steps (K_step = W^-1 M^-1); J, the forces and the contact every step.
+        JT = np.swapaxes(J, 1, 2)
+        if n % update_every == 0:
+            if not (np.all(np.isfinite(V)) and np.abs(V).max() < MAX_SPEED):
+                raise SimulationDiverged(f"the closed loop diverged at t = {n * dt:.4g} s (step {dt:g} s, "
+                                         f"{'explicit' if explicit else 'semi-implicit'})")
+            Minv = np.linalg.inv(mass_matrix(robot, p, R))
+            c = bias_forces(robot, p, R, V)
+            K_step = Minv if explicit else np.linalg.inv(eye6 + dt * (Minv @ JT @ ((Dg + dt * Pg) * J))) @ Minv
+        g = (JT @ (f if explicit else f - (dt * Pg) * ldot)[..., None])[..., 0]
+        V = V + (K_step @ (dt * (g + w - c))[..., None])[..., 0]
+        sigma = sigma + dt * err
+        p = p + dt * V[:, :3]
+        R = _rotate(dt * V[:, 3:]) @ R
+
+    rec = {"p": np.stack(rec_p, axis=1), "R": np.stack(rec_R, axis=1), "lengths": np.stack(rec_len, axis=1),
+           "forces": np.stack(rec_f, axis=1), "force": np.array(rec_F).T, "gain": np.array(rec_G).T,
+           "offset": np.array(rec_d).T, "force_limited": np.array(rec_held).T, "stroke_limited": stroke_limited}
+    pose_mod = ref_pose.copy()
+    pose_mod[:, :, 2] += side[:, None] * rec["offset"]
+    rec["pose_mod"] = pose_mod
+    return rec
+
+
+def _rotate(theta: np.ndarray) -> np.ndarray:
+    """(B, 3) rotation vectors -> (B, 3, 3) matrices (Rodrigues), in floats: B is small."""
+    out = np.empty((len(theta), 3, 3))
+    for b, (x, y, z) in enumerate(theta.tolist()):
+        angle2 = x * x + y * y + z * z
+        if angle2 < 1e-12:  # series of sin(a)/a and (1 - cos a)/a^2, exact to rounding here
+            ka, kb = 1.0 - angle2 / 6.0, 0.5 - angle2 / 24.0
+        else:
+            angle = math.sqrt(angle2)
+            ka, kb = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle2
+        out[b] = ((1.0 - kb * (y * y + z * z), kb * x * y - ka * z, kb * x * z + ka * y),
+                  (kb * x * y + ka * z, 1.0 - kb * (x * x + z * z), kb * y * z - ka * x),
+                  (kb * x * z - ka * y, kb * y * z + ka * x, 1.0 - kb * (x * x + y * y)))
+    return out
+
+
+def _rk4_step(robot, batch, p, R, V, sigma, l_ref, ldot_ref, dt, Pg, Ig, Dg):
+    """One explicit RK4 step of the plant and the PID (continuous within the step, reference
+    held), with M and c of the robot model at every stage. R is integrated as a matrix
+    (R' = [w]x R) and re-orthonormalised after the step."""
+    from .dynamics import forward_dynamics
+
+    a_pts = robot.base_points
+    b_pts_T = robot.platform_points.T
+    side = batch.side
+
+    def deriv(p, R, V, sigma):
+        r = (R @ b_pts_T).transpose(0, 2, 1)
+        legs = p[:, None, :] + r - a_pts
+        length = np.linalg.norm(legs, axis=-1)
+        u = legs / length[..., None]
+        J = np.concatenate([u, np.cross(r, u)], axis=-1)
+        ldot = np.einsum("bij,bj->bi", J, V)
+        err = l_ref - length
+        f = Pg * err + Dg * (ldot_ref - ldot) + Ig * sigma
+        offset_c = (R @ batch.point[..., None])[..., 0]
+        F = batch.stiffness * np.maximum(side * (p[:, 2] + offset_c[:, 2] - batch.surface_z), 0.0)
+        w = np.zeros((len(p), 6))
+        w[:, 2] = -side * F
+        w[:, 3:] = np.cross(offset_c, w[:, :3])
+        Vd = forward_dynamics(robot, p, R, V, f, w)
+        return V[:, :3], skew(V[:, 3:]) @ R, Vd, err
+
+    k1 = deriv(p, R, V, sigma)
+    k2 = deriv(p + 0.5 * dt * k1[0], R + 0.5 * dt * k1[1], V + 0.5 * dt * k1[2], sigma + 0.5 * dt * k1[3])
+    k3 = deriv(p + 0.5 * dt * k2[0], R + 0.5 * dt * k2[1], V + 0.5 * dt * k2[2], sigma + 0.5 * dt * k2[3])
+    k4 = deriv(p + dt * k3[0], R + dt * k3[1], V + dt * k3[2], sigma + dt * k3[3])
+    out = [x + dt / 6.0 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip((p, R, V, sigma), k1, k2, k3, k4)]
+    U, _, Vt = np.linalg.svd(out[1])
+    out[1] = U @ Vt
+    return tuple(out)
