@@ -238,6 +238,94 @@ def fit_harmonics(t: np.ndarray, y: np.ndarray, frequency_hz: float, harmonics: 
     return HarmonicFit(f, harmonics, float(coef[0]), coef[1:harmonics + 1], coef[harmonics + 1:], float(r2))
 
 
+def cycle_bounds(opening: np.ndarray, threshold: float = 0.1) -> np.ndarray:
+    """Frame indices (N + 1,) that cut a chewing record into N cycles, or () if none.
+
+    opening: (F,) how far the mouth is open (e.g. the incisor's downward displacement).
+    A cycle begins where the opening rises above `threshold` of its range (1st to 99th
+    percentile); the cut is moved back into the pause before it, by half the median pause
+    of the record, so each cycle starts and ends at rest (its periodic extension is
+    smooth). The last cycle ends one median period after its cut. NaN samples are
+    bridged linearly for this purpose only.
+    """
+    from .gaps import gap_runs
+
+    o = np.asarray(opening, dtype=float)
+    ok = np.isfinite(o)
+    if ok.sum() < 4:
+        return np.zeros(0, dtype=int)
+    frames = np.arange(o.size)
+    o = np.interp(frames, frames[ok], o[ok])
+    lo, hi = np.percentile(o, [1, 99])
+    if not hi > lo:
+        return np.zeros(0, dtype=int)
+    above = o > lo + threshold * (hi - lo)
+    onsets = np.flatnonzero(above[1:] & ~above[:-1]) + 1
+    if onsets.size == 0:
+        return np.zeros(0, dtype=int)
+    below = {stop: start for start, stop in gap_runs(~above)}
+    leads = [(k - below[k]) // 2 for k in onsets[1:] if k in below]
+    cuts = onsets - (int(np.median(leads)) if leads else 0)
+    period = int(np.median(np.diff(cuts))) if cuts.size > 1 else o.size - cuts[0]
+    return np.r_[cuts, min(o.size, cuts[-1] + period)].astype(int)
+
+
+@dataclass(frozen=True)
+class CycleFit:
+    """A harmonic series per chewing cycle: cycle c, from starts_s[c] for periods_s[c],
+    y ~ coef[c, 0] + sum_k coef[c, k] cos(2 pi k (t - start) / period)
+    + coef[c, harmonics + k] sin(...). r2: pooled over all cycles' samples,
+    1 - sum SS_res / SS_tot about their common mean; r2_cycles: per cycle."""
+
+    harmonics: int
+    starts_s: np.ndarray
+    periods_s: np.ndarray
+    coefficients: np.ndarray
+    r2: float
+    r2_cycles: np.ndarray
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        out = np.full(t.shape, np.nan)
+        k = np.arange(1, self.harmonics + 1)
+        for start, period, coef in zip(self.starts_s, self.periods_s, self.coefficients):
+            sel = (t >= start) & (t < start + period)
+            w = 2 * np.pi * (t[sel, None] - start) / period * k
+            out[sel] = coef[0] + np.cos(w) @ coef[1:self.harmonics + 1] + np.sin(w) @ coef[self.harmonics + 1:]
+        return out
+
+
+def fit_cycles(t: np.ndarray, y: np.ndarray, bounds: np.ndarray, harmonics: int) -> CycleFit:
+    """Least-squares harmonic series of `harmonics` terms on each cycle [bounds[c], bounds[c+1]),
+    its fundamental the cycle's own period (chewing cycles vary in length, so one series at
+    a mean frequency drifts out of phase). NaN samples are left out."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    starts, periods, coefs, r2s = [], [], [], []
+    residual = 0.0
+    used = np.zeros(t.size, dtype=bool)
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        start = t[a]
+        period = (t[b] - start) if b < t.size else (b - a) * dt
+        sel = np.arange(a, b)
+        sel = sel[np.isfinite(y[sel])]
+        if sel.size < 2 * harmonics + 2 or not period > 0:
+            continue
+        w = 2 * np.pi * (t[sel, None] - start) / period * np.arange(1, harmonics + 1)
+        basis = np.hstack([np.ones((sel.size, 1)), np.cos(w), np.sin(w)])
+        coef, *_ = np.linalg.lstsq(basis, y[sel], rcond=None)
+        res = np.sum((y[sel] - basis @ coef) ** 2)
+        tot = np.sum((y[sel] - y[sel].mean()) ** 2)
+        starts.append(start), periods.append(period), coefs.append(coef)
+        r2s.append(1 - res / tot if tot > 0 else np.nan)
+        residual += res
+        used[sel] = True
+    total = np.sum((y[used] - y[used].mean()) ** 2) if used.any() else 0.0
+    return CycleFit(harmonics, np.array(starts), np.array(periods),
+                    np.array(coefs).reshape(len(coefs), 2 * harmonics + 1),
+                    float(1 - residual / total) if total > 0 else float("nan"), np.array(r2s))
+
+
 def length_changes(names: tuple[str, ...], lengths_m: np.ndarray) -> list[dict]:
     """Per muscle: rest (first valid) length, range over the record (mm and % of rest)."""
     rows = []

@@ -55,7 +55,8 @@ class ProcessResult:
     muscle_lengths: np.ndarray            # (F, K) m, from the raw or smoothed pose (config.muscle_pose)
     muscle_pose: str
     part_lengths: np.ndarray              # (F, P) m, each part of each muscle (the lines drawn)
-    fits: list[muscles.HarmonicFit]
+    fits: list[muscles.CycleFit]          # per muscle, a harmonic series per chewing cycle
+    global_fits: list[muscles.HarmonicFit]  # per muscle, one series at the chewing frequency
     changes: list[dict]
     missing: list[tuple[float, float, int]] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
@@ -120,14 +121,18 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
 
     stage(f"{source}: workspace and muscles")
     table = workspace.workspace(pose, source)
-    Rm, tm = jaw.pose_to_transform(pose if config.muscle_pose == "smoothed" else pose_raw, marker_set.reference_point)
+    muscle_pose = pose if config.muscle_pose == "smoothed" else pose_raw
+    Rm, tm = jaw.pose_to_transform(muscle_pose, marker_set.reference_point)
     part_lengths = muscles.part_lengths(muscle_set, tm, Rm)
     lengths = part_lengths @ muscle_set.members.T
-    fits = [muscles.fit_harmonics(time_s[~rest], lengths[~rest, k], chewing, config.harmonics)
-            for k in range(lengths.shape[1])]
+    # Cycles from the incisor's downward displacement (every stroke opens the mouth).
+    bounds = muscles.cycle_bounds(np.where(rest, 0.0, -muscle_pose[:, 2]), config.cycle_threshold)
+    fits = [muscles.fit_cycles(time_s, lengths[:, k], bounds, config.harmonics) for k in range(lengths.shape[1])]
+    global_fits = [muscles.fit_harmonics(time_s[~rest], lengths[~rest, k], chewing, config.harmonics)
+                   for k in range(lengths.shape[1])]
     changes = muscles.length_changes(muscle_set.muscle_names, lengths)
     return ProcessResult(source, marker_set, markers, filled, templates, poses, time_s, pose_raw, pose, rest,
-                         rate, chewing, description, table, muscle_set, lengths, config.muscle_pose, part_lengths, fits, changes,
+                         rate, chewing, description, table, muscle_set, lengths, config.muscle_pose, part_lengths, fits, global_fits, changes,
                          missing, warnings)
 
 
@@ -166,9 +171,13 @@ def write_results(result: ProcessResult, out_dir: str | Path) -> list[Path]:
     tables.write_jaw_pose(paths[1], result.time_s, result.pose_raw, _pose_metadata(result, False))
     tables.write_jaw_pose(paths[2], result.time_s, result.pose, _pose_metadata(result, True))
     tables.write_workspace_csv(paths[3], result.workspace)
-    fits = {name: {"frequency_hz": f.frequency_hz, "harmonics": f.harmonics, "r2": f.r2, "mean_mm": f.mean * 1e3,
-                   "cos_mm": (f.cos * 1e3).tolist(), "sin_mm": (f.sin * 1e3).tolist()}
-            for name, f in zip(result.muscle_set.muscle_names, result.fits)}
+    fits = {name: {"method": "a harmonic series per chewing cycle, fundamental 1/period",
+                   "harmonics": f.harmonics, "r2": f.r2, "r2_cycles": f.r2_cycles.tolist(),
+                   "cycle_starts_s": f.starts_s.tolist(), "cycle_periods_s": f.periods_s.tolist(),
+                   "coefficients_mm": (f.coefficients * 1e3).tolist(),
+                   "coefficients": "[mean, cos 1..K, sin 1..K] per cycle",
+                   "single_series": {"frequency_hz": g.frequency_hz, "r2": g.r2}}
+            for name, f, g in zip(result.muscle_set.muscle_names, result.fits, result.global_fits)}
     tables.write_muscles(paths[4], result.time_s, result.muscle_set.muscle_names, result.muscle_lengths, {
         "attachments": result.muscle_set.source,
         "length": "straight line origin (skull) to insertion (mandible); a muscle is the mean of its parts",
@@ -192,11 +201,13 @@ def report_lines(result: ProcessResult) -> list[str]:
     lines.append(f"smoothing: {result.filter_description}")
     lines += [f"warning: {w}" for w in result.warnings]
     lines.append(workspace.format_table(result.workspace, "Jaw workspace (smoothed pose)"))
-    lines.append(f"muscle lengths, harmonic series at {result.chewing_hz:.3f} Hz (refined per muscle):")
-    for name, fit, change in zip(result.muscle_set.muscle_names, result.fits, result.changes):
+    n_cycles = len(result.fits[0].starts_s) if result.fits else 0
+    lines.append(f"muscle lengths, a {result.fits[0].harmonics if result.fits else 0}-harmonic series per chewing "
+                 f"cycle ({n_cycles} cycles), beside one series at {result.chewing_hz:.3f} Hz:")
+    for name, fit, single, change in zip(result.muscle_set.muscle_names, result.fits, result.global_fits,
+                                         result.changes):
         lines.append(f"  {name:<24} rest {change['rest_mm']:6.2f} mm, range {change['range_mm']:5.2f} mm "
-                     f"({change['range_pct']:4.1f} %), {fit.harmonics} harmonics at {fit.frequency_hz:.3f} Hz: "
-                     f"R^2 = {fit.r2:.4f}")
+                     f"({change['range_pct']:4.1f} %), R^2 per cycle {fit.r2:.4f}, single series {single.r2:.4f}")
     big = result.largest_change
     lines.append(f"largest length change: {big['muscle']} ({big['range_mm']:.2f} mm, {big['range_pct']:.1f} %)")
     return lines

@@ -30,6 +30,7 @@ class ProcessingConfig:
     butterworth_order: int = 4
     harmonics: int = 6
     muscle_pose: str = "raw"
+    cycle_threshold: float = 0.1
     #: our marker name -> its label in C3D files (default: the name itself; a "Subject:"
     #: prefix and case are ignored, see capture.c3d)
     c3d_labels: dict[str, str] = field(default_factory=dict)
@@ -76,6 +77,7 @@ def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
         butterworth_order=int(butter.get("order", d.butterworth_order)),
         harmonics=int(_get(doc, path, "muscles", "harmonics", int, d.harmonics)),
         muscle_pose=str(_get(doc, path, "muscles", "pose", str, d.muscle_pose)),
+        cycle_threshold=float(_get(doc, path, "muscles", "cycle_threshold", num, d.cycle_threshold)),
         c3d_labels=dict(labels),
     )
     if config.interpolation not in ("cubic", "pchip", "linear"):
@@ -86,6 +88,8 @@ def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
         raise InputError(f"{path}: [muscles] pose must be raw or smoothed")
     if config.window_samples < 1 or config.harmonics < 1 or config.max_donors < 3:
         raise InputError(f"{path}: window_samples and harmonics must be >= 1, max_donors >= 3")
+    if not 0 < config.cycle_threshold < 1:
+        raise InputError(f"{path}: [muscles] cycle_threshold must lie between 0 and 1")
     if config.rest_duration_s <= 0:
         raise InputError(f"{path}: [rest] duration_s must be positive")
     return config

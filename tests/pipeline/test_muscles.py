@@ -113,3 +113,44 @@ def test_bad_muscle_file_is_one_clear_error(tmp_path):
                    '[[muscle]]\nname = "m"\nparts = ["a"]\n')
     with pytest.raises(InputError, match="muscles.toml"):
         muscles.load_muscles(bad)
+
+
+def _cycles_with_pauses(rate=100.0, seed=0):
+    """Raised-cosine opening strokes of varying period and amplitude, each followed by a pause."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(rate * 8)) / rate
+    y = np.zeros_like(t)
+    starts, start = [], 1.0
+    while True:
+        period = 0.85 * (1 + 0.06 * rng.standard_normal())
+        if start + period > t[-1]:
+            break
+        amp = 1 + 0.06 * rng.standard_normal()
+        phase = (t - start) / period
+        active = (phase >= 0) & (phase < 0.75)
+        y[active] = amp * 0.5 * (1 - np.cos(2 * np.pi * phase[active] / 0.75))
+        starts.append(start)
+        start += period
+    return t, y, np.array(starts)
+
+
+def test_cycles_are_cut_in_the_pauses_and_fitted_each_with_its_own_period():
+    t, opening, starts = _cycles_with_pauses()
+    bounds = muscles.cycle_bounds(opening)
+    assert len(bounds) == len(starts) + 1
+    # Every cut lies in a pause (mouth closed) and at most one cut per cycle.
+    assert np.all(opening[bounds[:-1]] == 0.0)
+    assert np.all(np.abs(t[bounds[:-1]] - starts) < 0.85 * 0.25)
+    length = 0.05 + 0.004 * opening + 0.001 * opening ** 2
+    fit = muscles.fit_cycles(t, length, bounds, harmonics=6)
+    assert fit.r2 > 0.99 and len(fit.starts_s) == len(starts)
+    inside = np.isfinite(fit(t))
+    assert np.sqrt(np.mean((fit(t)[inside] - length[inside]) ** 2)) < 0.05 * 0.004
+    # One series at the mean frequency drifts out of phase over cycles of varying length.
+    single = muscles.fit_harmonics(t[t >= 1.0], length[t >= 1.0], 1 / 0.85, harmonics=6)
+    assert single.r2 < fit.r2
+
+
+def test_no_chewing_gives_no_cycles():
+    assert muscles.cycle_bounds(np.zeros(100)).size == 0
+    assert muscles.cycle_bounds(np.full(100, np.nan)).size == 0

@@ -102,8 +102,8 @@ def test_muscles_follow_the_truth_and_their_harmonic_series_fit(processed, marke
     fits = json.loads(parquet_metadata(out / "muscles.parquet")["harmonic_fits"])
     for name in names:
         assert fits[name]["harmonics"] == config.harmonics
-        assert fits[name]["frequency_hz"] == pytest.approx(1.2, abs=0.01)
-        assert fits[name]["r2"] >= 0.99
+        assert fits[name]["single_series"]["frequency_hz"] == pytest.approx(1.2, abs=0.01)
+        assert fits[name]["r2"] >= 0.99 and len(fits[name]["cycle_starts_s"]) >= 10
     largest = json.loads(parquet_metadata(out / "muscles.parquet")["largest_change"])
     ranges = np.nanmax(truth, axis=0) - np.nanmin(truth, axis=0)
     assert largest["muscle"] == names[int(np.argmax(ranges))]
