@@ -44,7 +44,7 @@ def eye_on_head(skull_R: np.ndarray, skull_t: np.ndarray, target: np.ndarray, di
     return Eye(tuple(map(float, position)), tuple(map(float, target)), tuple(map(float, up)))
 
 
-ROBOT_EYE = Eye((0.38, -0.30, 0.26), (0.0, 0.0, 0.06))
+ROBOT_EYE = Eye((0.26, -0.20, 0.19), (0.0, 0.0, 0.06))
 
 
 def _ts(name: str, origin: str, unit: str | None = None) -> rrb.TimeSeriesView:
