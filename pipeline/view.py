@@ -85,6 +85,8 @@ def run(args) -> int:
     # The viewer runs on its own; this command returns once it has started.
     subprocess.Popen([str(exe), str(path)], start_new_session=True)
     print(f"Opened {path} in the Rerun viewer.")
+    if shutil.which("ffmpeg") is None:
+        print("note: the viewer decodes AV1 videos itself (jawlab's default); H.264 ones need ffmpeg >= 5.1 on PATH")
     return 0
 
 
