@@ -7,6 +7,7 @@ Every problem is one `InputError` line naming the file and the dotted key.
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from pathlib import Path
@@ -57,7 +58,9 @@ class Section:
         self.used.add(name)
         if name not in self.table:
             if default is _MISSING:
-                raise InputError(f"{self.path}: missing value '{self.key(name)}'")
+                near = difflib.get_close_matches(name, [k for k in self.table if k not in self.used], n=1)
+                hint = f" (found '{self.key(near[0])}': a typo?)" if near else ""
+                raise InputError(f"{self.path}: missing value '{self.key(name)}'{hint}")
             return default
         return self.table[name]
 

@@ -36,7 +36,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .config import Section, read_toml
-from .fuzzy import FuzzySystem, FuzzyVariable, check_variable, evaluate, evaluate_batch
+from .fuzzy import FuzzySystem, FuzzyVariable, check_variable, evaluate, evaluate_batch, snap_to_grid
 
 #: The controller settings shipped with jawlab.
 DEFAULT_CONTROL = Path(__file__).resolve().parent.parent / "data" / "control.toml"
@@ -256,8 +256,9 @@ def _fuzzy_variable(sec: Section, name: str, n_terms: int) -> FuzzyVariable:
                         scale=sec.number("scale", low=0.0, low_open=True))
     problem = check_variable(var, n_terms)
     if problem:
-        raise sec.fail("peaks" if "peak" in problem else "resolution", problem)
-    return var
+        raise sec.fail("resolution" if "grid" in problem or "resolution" in problem else
+                       "scale" if "scale" in problem else "peaks", problem)
+    return snap_to_grid(var)
 
 
 def load_control(path: str | Path | None = None) -> ControlSettings:

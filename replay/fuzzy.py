@@ -96,6 +96,16 @@ def check_variable(var: FuzzyVariable, n_terms: int) -> str | None:
     return None
 
 
+def snap_to_grid(var: FuzzyVariable) -> FuzzyVariable:
+    """`var` with its peaks replaced by the universe's grid values they lie on (check_variable
+    first). np.linspace's points can sit an ulp off a configured peak such as -1/3, which
+    leaves a sampled triangle ~1e-16 instead of 0 at its foot: a spurious activation that
+    scikit-fuzzy would then sample inside a grid cell. On the grid the triangles are exact."""
+    peaks = np.asarray(var.peaks, dtype=float)
+    steps = np.round((peaks - peaks[0]) / (peaks[-1] - peaks[0]) * (var.resolution - 1)).astype(int)
+    return FuzzyVariable(var.name, tuple(var.universe[steps].tolist()), var.resolution, var.scale)
+
+
 # --- one sample at a time (the control loop's path) --------------------------------------------
 
 def _fuzzify(peaks: tuple[float, ...], x: float) -> tuple[int, float, float]:

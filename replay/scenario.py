@@ -12,7 +12,8 @@ Metrics (DESIGN.md, metrics.json): with F the contact force, F_ref the reference
 "final" the mean force over the last `final_window_s` of the run,
 - steady_state_error_n: F_ref - final (signed: positive means the force stays short);
 - overshoot_pct: (max F - final) / final * 100, after first contact (0 if none);
-- settling_time_s: from first contact until F stays within +-2 % of final (None if it never does);
+- settling_time_s: from first contact until F stays within +-2 % of final, for at least the
+  final window before the end (None if it never does);
 - rms_error_n: RMS of F_ref - F from `transient_s` after the start to the end;
 - peak_force_n: max F.
 """
@@ -203,10 +204,11 @@ def force_metrics(time: np.ndarray, force: np.ndarray, force_ref: np.ndarray, tr
     if i0 is not None and final > 0:
         out["overshoot_pct"] = max(0.0, float((np.max(force[i0:]) - final) / final * 100.0))
         outside = np.flatnonzero(np.abs(force[i0:] - final) > band * abs(final))
-        if outside.size == 0:
-            out["settling_time_s"] = 0.0
-        elif i0 + outside[-1] + 1 < len(time):
-            out["settling_time_s"] = float(time[i0 + outside[-1] + 1] - time[i0])
+        settled = i0 if outside.size == 0 else i0 + outside[-1] + 1
+        # Settled only if it then stays in the band for at least the final window (a record
+        # that ends while an oscillation happens to be inside the band has not settled).
+        if settled < len(time) and end - time[settled] >= final_window:
+            out["settling_time_s"] = float(time[settled] - time[i0])
     return out
 
 

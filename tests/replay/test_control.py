@@ -1,0 +1,180 @@
+"""The controller pieces (PID, impedance filter, fuzzy-tuned gain, safety guard) and the contact
+model, each against closed-form answers; the closed loop with the robot is in test_simulate.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from replay.contact import Surface, contact_force, contact_wrench, normal_force, sensor_wrench
+from replay.control import (ForceLoop, ImpedanceParams, PidGains, force_guard_depth, impedance_discretisation,
+                            impedance_response, load_control, pid_forces, rate_filter_step)
+from replay.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def settings():
+    return load_control()
+
+
+def test_paper_numbers_in_the_configuration(settings):
+    assert (settings.pid.p, settings.pid.i, settings.pid.d) == (15000.0, 1000.0, 200.0)  # eq. 7
+    imp = settings.impedance
+    assert (imp.mass, imp.damping, imp.stiffness) == (1.0, 50.0, 600.0)  # Table I
+    assert len(settings.fuzzy.terms) == 7 and len(settings.fuzzy.rules) == 7
+
+
+def test_rule_table_is_table_ii_completed_by_antisymmetry(settings):
+    system = settings.fuzzy
+    names = system.terms
+    table_ii = {  # the paper's rows nl..ps, columns rate nl..pl
+        "nl": "z ns nm nl nl nl nl", "nm": "z z ns nm nl nl nl", "ns": "z z z ns ns nm nl",
+        "z": "pl pm ps z ns nm nl", "ps": "pl pm ps ps z z z"}
+    for row, text in table_ii.items():
+        assert [names[k] for k in system.rules[names.index(row)]] == text.split()
+    T = len(names)
+    for i in range(T):
+        for j in range(T):  # out(e, r) = -out(-e, -r): term k <-> term T-1-k
+            assert system.rules[i][j] == T - 1 - system.rules[T - 1 - i][T - 1 - j]
+
+
+def test_pid_is_eq_7():
+    gains = PidGains(p=15000.0, i=1000.0, d=200.0)
+    e, ed, ei = np.array([1e-3, -2e-3]), np.array([0.01, 0.0]), np.array([0.0, 5e-4])
+    np.testing.assert_allclose(pid_forces(gains, e, ed, ei), [15.0 + 2.0, -30.0 + 0.5])
+
+
+@pytest.mark.parametrize("dt", [1e-4, 2e-3, 2e-2])
+def test_impedance_filter_is_exact_for_a_step(dt):
+    # M d'' + B d' + K d = F0 from rest: d(t) = F0/K (1 + (r2 e^{r1 t} - r1 e^{r2 t}) / (r1 - r2)),
+    # r1, r2 the roots of M s^2 + B s + K (distinct and real for Table I: -20 and -30).
+    params = ImpedanceParams(mass=1.0, damping=50.0, stiffness=600.0)
+    r1, r2 = np.roots([params.mass, params.damping, params.stiffness])
+    F0 = 10.0
+    t = np.arange(int(round(0.5 / dt))) * dt
+    exact = F0 / params.stiffness * (1 + (r2 * np.exp(r1 * t) - r1 * np.exp(r2 * t)) / (r1 - r2))
+    np.testing.assert_allclose(impedance_response(params, np.full(t.size, F0), dt), exact, rtol=0, atol=1e-12)
+    # and it settles at F0 / K: the pure-impedance yield of Fig. 12
+    Phi, Gam = impedance_discretisation(params, dt)
+    steady = np.linalg.solve(np.eye(2) - Phi, Gam * F0)
+    np.testing.assert_allclose(steady, [F0 / params.stiffness, 0.0], atol=1e-12)
+
+
+def test_rate_filter_tracks_a_ramp():
+    dt, tau, slope = 2e-3, 5e-3, 40.0
+    rate, prev = 0.0, 0.0
+    for n in range(1, 200):
+        force = slope * n * dt
+        rate = rate_filter_step(rate, force, prev, dt, tau)
+        prev = force
+    assert rate == pytest.approx(slope, rel=1e-9)
+
+
+def _algebraic_loop(settings, fuzzy, k_e, z_e, z_r, force_ref, seconds=4.0, dt=2e-3, side=1.0):
+    """ForceLoop closed around an ideal position loop (the platform is where it is told):
+    F = k_e max(0, s (z_r + s d - z_e)). Returns the force history."""
+    loop = ForceLoop(settings, fuzzy, dt)
+    zeta_c = side * 0.0  # start: well out of contact
+    F = 0.0
+    out = []
+    for n in range(int(seconds / dt)):
+        zr = z_r * min(1.0, n * dt / 0.5)  # a ramp onto the surface
+        zeta_r = side * zr
+        d, _, _ = loop.step(F, zeta_c, force_ref, zeta_r, 0.0)
+        zeta_c = zeta_r + d
+        F = k_e * max(0.0, zeta_c - side * z_e)
+        out.append(F)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("k_e", [700.0, 1000.0, 1300.0])
+def test_pure_impedance_settles_at_the_series_spring_force(settings, k_e):
+    K = settings.impedance.stiffness
+    F = _algebraic_loop(settings, False, k_e, z_e=0.002, z_r=0.012, force_ref=10.0)
+    assert F[-1] == pytest.approx(k_e * K / (K + k_e) * 0.010, rel=1e-6)
+
+
+@pytest.mark.parametrize("k_e, z_e", [(700.0, 0.002), (1000.0, 0.002), (1300.0, 0.002), (1000.0, 0.005)])
+def test_fuzzy_gain_removes_the_steady_state_error(settings, k_e, z_e):
+    F = _algebraic_loop(settings, True, k_e, z_e=z_e, z_r=0.012, force_ref=10.0)
+    assert F[-1] == pytest.approx(10.0, abs=1e-3)
+    F = _algebraic_loop(settings, True, k_e, z_e=-z_e, z_r=-0.012, force_ref=5.0, side=-1.0)
+    assert F[-1] == pytest.approx(5.0, abs=1e-3)
+
+
+def test_force_guard_holds_an_ideal_loop_below_the_maximum(settings):
+    # Pure impedance told 60 mm into a stiff surface would make 3000*600/3600*0.058 = 29 N.
+    F = _algebraic_loop(settings, False, 3000.0, z_e=0.002, z_r=0.060, force_ref=10.0)
+    assert F.max() <= settings.safety.guard_force * (1 + 1e-9)
+    assert F[-1] > 0.9 * settings.safety.guard_force  # held at the guard, not backed off
+
+
+def test_force_guard_depth():
+    assert force_guard_depth(10.0, 0.01, 13.5, 2e-4) == pytest.approx(0.0135)
+    assert force_guard_depth(0.1, 1e-4, 13.5, 2e-4) == math.inf  # too shallow to trust
+    assert force_guard_depth(0.0, 0.01, 13.5, 2e-4) == math.inf
+
+
+def test_gain_integrates_only_in_contact(settings):
+    loop = ForceLoop(settings, True, 2e-3)
+    for _ in range(100):
+        loop.step(0.0, -0.01, 10.0, -0.01, 0.0)
+    assert loop.gain == 0.0 and loop.delta == 0.0
+    loop.step(1.0, 0.0001, 10.0, 0.0, 0.0)
+    assert loop.gain > 0.0
+    pure = ForceLoop(settings, False, 2e-3)
+    for _ in range(100):
+        pure.step(2.0, 0.002, 10.0, 0.0, 0.0)
+    assert pure.gain == 0.0 and pure.delta < 0.0  # yields to the force
+
+
+# --- the environment (eq. 9) ------------------------------------------------------------------
+
+def test_contact_force_is_eq_9():
+    above = Surface(z=0.102, side=1, stiffness=1000.0)
+    np.testing.assert_allclose(contact_force(above, [0.100, 0.102, 0.107]), [0.0, 0.0, 5.0])
+    below = Surface(z=0.095, side=-1, stiffness=1000.0)
+    np.testing.assert_allclose(contact_force(below, [0.100, 0.095, 0.090]), [0.0, 0.0, 5.0])
+
+
+def test_contact_wrench_and_the_sensor_reading():
+    surface = Surface(z=0.102, side=1, stiffness=1000.0, point=np.array([0.01, -0.02, 0.03]))
+    R = Rotation.from_euler("xyz", [0.05, -0.2, 0.3]).as_matrix()[None]
+    p = np.array([[0.001, 0.002, 0.09]])
+    c = p[0] + R[0] @ surface.point
+    F, w = contact_wrench(surface, p, R)
+    assert F[0] == pytest.approx(1000.0 * (c[2] - 0.102))
+    f = np.array([0.0, 0.0, -F[0]])  # pushes the platform down, out of the surface above
+    np.testing.assert_allclose(w[0], np.r_[f, np.cross(c - p[0], f)], atol=1e-15)
+    reading = sensor_wrench(R, w)
+    np.testing.assert_allclose(reading[0, :3], R[0].T @ f, atol=1e-15)  # in platform axes
+    assert normal_force(surface, R, reading)[0] == pytest.approx(F[0])
+    F_out, w_out = contact_wrench(surface, p - [0, 0, 0.05], R)
+    assert F_out[0] == 0.0 and not np.any(w_out)
+
+
+def test_control_file_errors_name_file_and_key(tmp_path, data_dir):
+    text = (data_dir / "control.toml").read_text()
+    cases = {
+        "unknown": (text.replace("[pid]\n", "[pid]\nf_n = 3.0\n"), "pid.f_n"),
+        "missing": (text.replace("d_n_s_per_m = 200.0\n", ""), "pid.d_n_s_per_m"),
+        "type": (text.replace("p_n_per_m = 15000.0", 'p_n_per_m = "stiff"'), "pid.p_n_per_m"),
+        "negative": (text.replace("stiffness_n_per_m = 600.0", "stiffness_n_per_m = -600.0"),
+                     "impedance.stiffness_n_per_m"),
+        "section": (text.replace("[safety]", "[safty]"), "safty"),
+    }
+    for name, (body, key) in cases.items():
+        path = tmp_path / f"{name}.toml"
+        path.write_text(body)
+        with pytest.raises(InputError) as info:
+            load_control(path)
+        assert str(path) in str(info.value) and key in str(info.value), (name, str(info.value))
+    with pytest.raises(InputError, match="no such file"):
+        load_control(tmp_path / "absent.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[pid\n")
+    with pytest.raises(InputError, match="not valid TOML"):
+        load_control(bad)

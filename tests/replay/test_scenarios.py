@@ -1,0 +1,119 @@
+"""Scenario files (strict reading, one clear error each) and the metrics of a run on signals
+whose answers are known in closed form."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from replay.errors import InputError
+from replay.scenario import ReferenceMotion, force_metrics, load_scenario
+
+SHIPPED = ("impedance-10N", "fuzzy-10N", "fuzzy-5N-sine")
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_scenarios_load_and_start_out_of_contact(data_dir, name):
+    s = load_scenario(data_dir / "scenarios" / f"{name}.toml")
+    assert s.surface is not None and s.reference is not None
+    assert s.surface.side * (s.reference.start_z - s.surface.z) < 0  # out of contact at the start
+    assert s.surface.side * (s.reference.target_z - s.surface.z) > 0  # told to go into the surface
+    assert s.surface.stiffness == 1000.0  # Table I
+
+
+def test_the_papers_scenarios(data_dir):
+    imp = load_scenario(data_dir / "scenarios" / "impedance-10N.toml")
+    fz = load_scenario(data_dir / "scenarios" / "fuzzy-10N.toml")
+    sine = load_scenario(data_dir / "scenarios" / "fuzzy-5N-sine.toml")
+    assert (imp.control, imp.force_ref, fz.control, fz.force_ref) == ("impedance", 10.0, "fuzzy", 10.0)
+    assert imp.reference == fz.reference and imp.surface.z == fz.surface.z  # Fig. 12 vs Fig. 13
+    assert (sine.control, sine.force_ref, sine.reference.target_z) == ("fuzzy", 5.0, 0.09)
+    assert sine.reference.sine_amplitude > 0 and sine.reference.sine_frequency > 0
+
+
+def test_reference_motion_is_smooth_and_its_rate_is_its_derivative():
+    ref = ReferenceMotion(start_z=0.1, target_z=0.09, ramp=0.5, sine_amplitude=0.002, sine_frequency=0.5)
+    t = np.linspace(0, 3, 30001)
+    z, dz = ref.z(t)
+    assert z[0] == 0.1 and dz[0] == 0.0
+    np.testing.assert_allclose(np.gradient(z, t)[1:-1], dz[1:-1], atol=1e-5)  # z'' jumps at the ramp's end
+    later = t > 0.5
+    np.testing.assert_allclose(z[later], 0.09 + 0.002 * np.sin(np.pi * t[later]), atol=1e-15)
+
+
+def _write(tmp_path, data_dir, old: str, new: str, name: str = "s.toml"):
+    text = (data_dir / "scenarios" / "fuzzy-10N.toml").read_text()
+    assert old in text
+    path = tmp_path / name
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("duration_s = 4.0", "duration_s = 4.0\nspeed = 2", "speed"),                     # unknown key
+    ("reference_n = 10.0", "reference_n = 10.0\nrefrence = 3", "force.refrence"),     # unknown, nested
+    ("reference_n = 10.0\n", "", "force.reference_n"),                               # missing value
+    ("stiffness_n_per_m = 1000.0", "stiffness_n_per_m = -1.0", "contact.stiffness_n_per_m"),
+    ('side = "above"', 'side = "up"', "contact.side"),
+    ('control = "fuzzy"', 'control = "pid"', "control"),
+    ("duration_s = 4.0", 'duration_s = "long"', "duration_s"),
+    ("surface_z_m = 0.102", "surface_z_m = 0.099", "contact.surface_z_m"),            # starts in contact
+    ("final_window_s = 0.5", "final_window_s = 9.0", "metrics.final_window_s"),
+    ("[metrics]", "[metric]", "metric"),
+])
+def test_bad_scenarios_give_one_clear_error(tmp_path, data_dir, old, new, key):
+    path = _write(tmp_path, data_dir, old, new)
+    with pytest.raises(InputError) as info:
+        load_scenario(path)
+    message = str(info.value)
+    assert message.startswith(str(path)) and key in message and "\n" not in message, message
+
+
+def test_unreadable_scenarios(tmp_path):
+    with pytest.raises(InputError, match="no such file"):
+        load_scenario(tmp_path / "nope.toml")
+    (tmp_path / "x.toml").write_text("name = \n")
+    with pytest.raises(InputError, match="not valid TOML"):
+        load_scenario(tmp_path / "x.toml")
+    with pytest.raises(InputError, match="folder"):
+        load_scenario(tmp_path)
+
+
+# --- metrics ---------------------------------------------------------------------------------
+
+def test_metrics_of_a_first_order_step():
+    # F = F_ref (1 - exp(-(t - t0)/tau)) after contact at t0: within 2 % after tau ln 50.
+    tau, t0, Fr = 0.1, 0.3, 10.0
+    t = np.arange(0, 3.0, 1e-4)
+    F = np.where(t >= t0, Fr * (1 - np.exp(-(t - t0) / tau)), 0.0)
+    m = force_metrics(t, F, np.full_like(t, Fr), transient=2.0, final_window=0.5)
+    assert m["first_contact_s"] == pytest.approx(t0 + 1e-4, abs=1.1e-4)
+    assert m["settling_time_s"] == pytest.approx(tau * math.log(50), abs=3e-4)
+    assert m["overshoot_pct"] == pytest.approx(0.0, abs=1e-6)
+    assert m["steady_state_error_n"] == pytest.approx(0.0, abs=1e-6)
+    assert m["peak_force_n"] == pytest.approx(Fr, abs=1e-6)
+    assert m["rms_error_n"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_metrics_of_an_underdamped_step_and_a_miss():
+    # Second order, zeta = 0.3: overshoot exp(-pi zeta / sqrt(1 - zeta^2)).
+    zeta, wn, final = 0.3, 20.0, 3.75
+    t = np.arange(0, 6.0, 1e-4)
+    wd = wn * math.sqrt(1 - zeta**2)
+    F = final * (1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * t)))
+    m = force_metrics(t, F, np.full_like(t, 10.0), transient=2.0, final_window=1.0)
+    assert m["overshoot_pct"] == pytest.approx(100 * math.exp(-math.pi * zeta / math.sqrt(1 - zeta**2)), rel=1e-4)
+    assert m["steady_state_error_n"] == pytest.approx(10.0 - final, abs=1e-6)  # misses the reference
+    assert m["rms_error_n"] == pytest.approx(10.0 - final, abs=1e-6)
+
+
+def test_metrics_of_a_sinusoid_and_of_no_contact():
+    t = np.arange(0, 10.0, 1e-3)
+    F = 5.0 + 0.2 * np.sin(2 * np.pi * t)
+    m = force_metrics(t, F, np.full_like(t, 5.0), transient=2.0, final_window=2.0)
+    assert m["rms_error_n"] == pytest.approx(0.2 / math.sqrt(2), rel=1e-3)
+    assert m["settling_time_s"] is None  # +-0.2 N never stays in a +-2 % (0.1 N) band
+    m = force_metrics(t, np.zeros_like(t), np.full_like(t, 5.0), transient=2.0, final_window=2.0)
+    assert m["first_contact_s"] is None and m["settling_time_s"] is None and m["peak_force_n"] == 0.0
