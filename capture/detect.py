@@ -2,8 +2,8 @@
 
 Method: a global threshold, the external contours of the thresholded image
 (OpenCV), then per blob the intensity-weighted centre of mass over the blob's
-bounding box plus a margin, with the local background (median of the box's
-border) and its noise removed from the weights. Blobs are rejected by size,
+bounding box plus a margin, with the local background (mean of the box's pixels
+outside the blob) and its noise removed from the weights. Blobs are rejected by size,
 circularity of the outline, elongation of the intensity distribution and
 contrast against the local background.
 
@@ -69,19 +69,24 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def blob_centre(roi: np.ndarray, noise_sigmas: float) -> tuple[float, float, float, float, float] | None:
+def blob_centre(roi: np.ndarray, mask: np.ndarray, noise_sigmas: float,
+                region: np.ndarray | None = None) -> tuple[float, float, float, float, float] | None:
     """Intensity-weighted centre of the blob in `roi` (uint8 grey), in roi pixel coordinates.
 
-    The background is the median of the roi's border and its noise the border's MAD;
-    weights are the grey levels above background + `noise_sigmas` noise. Returns
-    (x, y, peak, contrast, elongation) or None if no pixel carries weight.
+    mask: the roi's thresholded pixels of this blob (255); region: the pixels that may
+    carry weight (default all of the roi). The background is the mean of the region's
+    pixels outside the mask and its noise their standard deviation; weights are the grey
+    levels above background + `noise_sigmas` noise (a level uniform over the region, so
+    a symmetric blob's centre is not biased by it). Returns (x, y, peak, contrast,
+    elongation) or None if no pixel carries weight.
     """
-    border = np.concatenate([roi[0], roi[-1], roi[1:-1, 0], roi[1:-1, -1]])
-    background = float(np.median(border))
-    noise = 1.4826 * float(np.median(np.abs(border - background)))
-    level = background + noise_sigmas * noise
-    weights = roi.astype(np.float32) - np.float32(level)
+    outside = cv2.bitwise_not(mask) if region is None else cv2.bitwise_and(region, cv2.bitwise_not(mask))
+    mean, std = cv2.meanStdDev(roi, mask=outside)
+    background = float(mean[0, 0])
+    weights = cv2.subtract(roi.astype(np.float32), background + noise_sigmas * float(std[0, 0]))
     np.maximum(weights, 0, out=weights)
+    if region is not None:
+        weights[region == 0] = 0
     m = cv2.moments(weights)
     if m["m00"] <= 0:
         return None
@@ -90,7 +95,7 @@ def blob_centre(roi: np.ndarray, noise_sigmas: float) -> tuple[float, float, flo
     spread = np.sqrt(4 * mu11 * mu11 + (mu20 - mu02) ** 2)
     major, minor = mu20 + mu02 + spread, mu20 + mu02 - spread
     elongation = float(np.sqrt(major / minor)) if minor > 0 else np.inf
-    peak = float(roi.max())
+    peak = cv2.minMaxLoc(roi, mask)[1]
     return m["m10"] / m["m00"], m["m01"] / m["m00"], peak, peak - background, elongation
 
 
@@ -106,24 +111,37 @@ def detect_markers(image: np.ndarray, config: DetectConfig) -> Detections:
         return Detections.empty()
     height, width = grey.shape
     margin = config.roi_margin_px
+    boxes = np.array([cv2.boundingRect(c) for c in contours]).reshape(-1, 4)
+    big = boxes[:, 2] * boxes[:, 3] >= config.min_area_px
     rows = []
-    for contour in contours:
-        x, y, w, h = cv2.boundingRect(contour)
-        if w * h < config.min_area_px:
-            continue
-        area = cv2.countNonZero(binary[y:y + h, x:x + w])
+    for k in np.flatnonzero(big):
+        contour = contours[k]
+        x, y, w, h = boxes[k]
+        x0, y0 = max(x - margin, 0), max(y - margin, 0)
+        x1, y1 = min(x + w + margin, width), min(y + h + margin, height)
+        mask = binary[y0:y1, x0:x1]
+        near = big & (boxes[:, 0] < x1) & (boxes[:, 0] + boxes[:, 2] > x0) & \
+            (boxes[:, 1] < y1) & (boxes[:, 1] + boxes[:, 3] > y0)
+        if near.sum() > 1:
+            # another blob reaches into this one's box: keep to this blob's own pixels and
+            # the margin around them, or the neighbour's rim pulls the centre
+            own = np.zeros(mask.shape, np.uint8)
+            cv2.drawContours(own, [contour], -1, 255, -1, offset=(-x0, -y0))
+            mask = cv2.bitwise_and(mask, own)
+            region = cv2.dilate(own, np.ones((2 * margin + 1, 2 * margin + 1), np.uint8))
+        else:
+            region = None
+        area = cv2.countNonZero(mask)
         if not config.min_area_px <= area <= config.max_area_px:
             continue
         if area >= config.circularity_min_area_px:
             perimeter = cv2.arcLength(contour, True)
             # the outline runs through the boundary pixels' centres: add the half pixel
-            # rim back (Pick) so a digital disc scores close to 1
+            # rim back so a digital disc scores close to 1
             circularity = 4 * np.pi * area / (perimeter + np.pi) ** 2 if perimeter > 0 else 0.0
             if circularity < config.min_circularity:
                 continue
-        x0, y0 = max(x - margin, 0), max(y - margin, 0)
-        x1, y1 = min(x + w + margin, width), min(y + h + margin, height)
-        found = blob_centre(grey[y0:y1, x0:x1], config.noise_sigmas)
+        found = blob_centre(grey[y0:y1, x0:x1], mask, config.noise_sigmas, region)
         if found is None:
             continue
         cx, cy, peak, contrast, elongation = found

@@ -1,8 +1,8 @@
 """From a session's videos, its calibrated rig and the marker set to 3D marker trajectories.
 
 One pass over the videos, all cameras in step, one frame of each at a time:
-decode (capture.video), detect the markers (capture.detect), label them
-(capture.track). Only the labelled pixels are kept, (F, C, M, 2), so memory does
+decode (capture.video) and detect the markers (capture.detect) in one thread per
+camera, label them (capture.track) in the caller's. Only the labelled pixels are kept, (F, C, M, 2), so memory does
 not grow with the frame size and grows with the length only by those few floats.
 Then one batched triangulation of every marker of every frame (capture.triangulate).
 
@@ -11,8 +11,11 @@ Settings come from data/reconstruct.toml ([detect], [track], [triangulate]).
 
 from __future__ import annotations
 
+import queue
+import threading
 import tomllib
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Any
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,21 +93,60 @@ def _check_videos(paths: list[Path], rig: Rig) -> tuple[int, float]:
     return first.n_frames, first.rate_hz
 
 
-def _frames_in_step(paths: list[Path]) -> Iterator[tuple[float, list[np.ndarray]]]:
-    """(time of the first camera's frame, one grey image per camera), frame after frame."""
-    readers = [read_frames(p, "gray") for p in paths]
+_DONE = object()
+
+
+def _worker(path: Path, per_frame: Callable[[np.ndarray], Any], out: queue.Queue, stop: threading.Event) -> None:
+    """Decode one video and apply `per_frame` to each image, putting (time, result) on `out`."""
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                out.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    try:
+        for frame in read_frames(path, "gray"):
+            if not put((frame.time_s, per_frame(frame.image))):
+                return
+        put(_DONE)
+    except BaseException as exc:  # handed to the consumer, raised there
+        put(exc)
+
+
+def per_frame_in_step(paths: Sequence[Path], per_frame: Callable[[np.ndarray], Any],
+                      depth: int = 8) -> Iterator[tuple[float, list]]:
+    """(time of the first camera's frame, [per_frame(image) of each camera]), frame after frame.
+
+    Each video is decoded, and `per_frame` applied, in its own thread (PyAV and OpenCV
+    release the GIL, so decoding and detection of the cameras overlap with each other and
+    with the caller's work); at most `depth` results wait per camera, so memory stays flat.
+    """
+    stop = threading.Event()
+    queues = [queue.Queue(maxsize=depth) for _ in paths]
+    threads = [threading.Thread(target=_worker, args=(Path(p), per_frame, q, stop), daemon=True)
+               for p, q in zip(paths, queues)]
+    for t in threads:
+        t.start()
     try:
         while True:
-            frames = [next(r, None) for r in readers]
-            if all(f is None for f in frames):
+            items = [q.get() for q in queues]
+            for item in items:
+                if isinstance(item, BaseException):
+                    raise item
+            done = [item is _DONE for item in items]
+            if all(done):
                 return
-            if any(f is None for f in frames):
-                short = paths[[f is None for f in frames].index(True)]
+            if any(done):
+                short = paths[done.index(True)]
                 raise InputError(f"{short}: ends before the other cameras' videos")
-            yield frames[0].time_s, [f.image for f in frames]
+            yield items[0][0], [item[1] for item in items]
     finally:
-        for r in readers:
-            r.close()
+        stop.set()
+        for t in threads:
+            t.join()
 
 
 def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, config: ReconstructConfig,
@@ -118,15 +160,16 @@ def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, c
     n_frames, rate_hz = _check_videos(paths, rig)
     tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate)
     times = np.empty(n_frames)
-    steps: Iterable = _frames_in_step(paths)
+    detect = config.detect
+    steps: Iterable = per_frame_in_step(paths, lambda image: detect_markers(image, detect).centres)
     if progress is not None:
         steps = progress(steps, n_frames, "markers")
     count = 0
-    for time_s, images in steps:
+    for time_s, centres in steps:
         if count < n_frames:
             times[count] = time_s
         count += 1
-        tracker.update([detect_markers(image, config.detect).centres for image in images])
+        tracker.update(centres)
     if count != n_frames:
         raise InputError(f"{paths[0]}: decoded {count} frames, the container says {n_frames}")
     if not tracker.identified:
@@ -144,17 +187,43 @@ def triangulate_labelled(rig: Rig, labelled: np.ndarray, config: TriangulateConf
             tri.n_views.reshape(n_frames, n_markers))
 
 
-def reconstruct(videos: Mapping[str, str | Path] | Sequence[str | Path], rig: Rig, marker_set: MarkerSet,
-                config: ReconstructConfig | None = None, progress: Progress | None = None) -> MarkerTrajectories:
-    """3D trajectories of the marker set's markers from the videos of a calibrated rig.
+@dataclass
+class Reconstruction:
+    """What reconstruct found: the 3D trajectories, and the labelled 2D detections they
+    came from, pixels (F, C, M, 2) distorted, NaN where a marker was not found in a view,
+    for cameras `camera_names` (the rig's order)."""
 
-    videos: camera name -> video path, or paths in the rig's order. Positions are in the
-    rig's world frame (m), NaN where fewer than two views agree; `reproj_px` is the RMS
-    reprojection error over the views used, `n_views` their number. `progress`, if
-    given, wraps the frame loop: progress(iterable, total, label) -> iterable.
-    """
+    trajectories: MarkerTrajectories
+    pixels: np.ndarray
+    camera_names: tuple[str, ...]
+
+
+def reconstruct_views(videos, rig: Rig | None = None, marker_set: MarkerSet | None = None,
+                      config: ReconstructConfig | None = None, progress: Progress | None = None) -> Reconstruction:
+    """`reconstruct`, keeping the labelled 2D detections (for display)."""
+    if rig is None or marker_set is None:
+        # a session object (pipeline's): its videos, calibrated rig and marker set
+        try:
+            videos, rig, marker_set = videos.videos, videos.rig, videos.marker_set
+        except AttributeError:
+            raise TypeError("reconstruct needs videos, a rig and a marker set (or a session with them)") from None
     config = config or load_reconstruct_config()
     paths = _ordered_videos(videos, rig)
     labelled, times, rate_hz = track_videos(paths, rig, marker_set, config, progress)
     positions, reproj, n_views = triangulate_labelled(rig, labelled, config.triangulate)
-    return MarkerTrajectories(marker_set.names, times, positions, reproj, n_views, rate_hz)
+    trajectories = MarkerTrajectories(marker_set.names, times, positions, reproj, n_views, rate_hz)
+    return Reconstruction(trajectories, labelled, tuple(rig.names))
+
+
+def reconstruct(videos, rig: Rig | None = None, marker_set: MarkerSet | None = None,
+                config: ReconstructConfig | None = None, progress: Progress | None = None) -> MarkerTrajectories:
+    """3D trajectories of the marker set's markers from the videos of a calibrated rig.
+
+    videos: camera name -> video path, or paths in the rig's order (or a session object
+    with attributes `videos`, `rig` and `marker_set`, then the other two arguments are
+    omitted). Positions are in the rig's world frame (m), NaN where fewer than two views
+    agree; `reproj_px` is the RMS reprojection error over the views used, `n_views`
+    their number. `progress`, if given, wraps the frame loop:
+    progress(iterable, total, label) -> iterable (pipeline.progress.progress fits).
+    """
+    return reconstruct_views(videos, rig, marker_set, config, progress).trajectories

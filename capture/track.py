@@ -34,7 +34,7 @@ from .camera import Rig
 from .identify import (candidate_points, epipolar_distances, fundamental_matrix, match_shape,
                        normalized_projections, pinhole_projections, project_pinhole)
 from .markerset import MarkerSet
-from .triangulate import TriangulateConfig, triangulate, triangulate_normalized
+from .triangulate import RigGeometry, TriangulateConfig, triangulate, triangulate_normalized
 
 
 @dataclass(frozen=True)
@@ -148,6 +148,7 @@ class MarkerTracker:
         self.tri_config = TriangulateConfig(config.max_reprojection_px, triangulate_config.reweight_iterations)
         self._P = pinhole_projections(rig)
         self._Pn = normalized_projections(rig)
+        self._geometry = RigGeometry.of(rig)
         self._focal = np.array([cam.K[0, 0] for cam in rig])
         self._F = [[fundamental_matrix(a, b) for b in rig] for a in rig]
         self._max_swing = np.deg2rad(config.max_swing_deg)
@@ -265,7 +266,8 @@ class MarkerTracker:
             got = chosen[c] >= 0
             pixels[c, got] = views.px[c][chosen[c, got]]
             normalised[c, got] = views.xn[c][chosen[c, got]]
-        tri = triangulate(self.rig, pixels, self.tri_config, normalized=normalised)
+        tri = triangulate(self.rig, pixels, self.tri_config, normalized=normalised, geometry=self._geometry,
+                          pinhole_errors=True)
         full = tri.n_views >= 2
         full &= self._shape_consistent(tri.points, full, predicted)
         labels = np.where((tri.used & full[None])[..., None], pixels, np.nan)

@@ -96,17 +96,20 @@ def solve_normal_equations(entries: np.ndarray) -> np.ndarray:
 
 
 def triangulate_normalized(projections: np.ndarray, xn: np.ndarray, weights: np.ndarray,
-                           focal: np.ndarray | None = None, reweight_iterations: int = 2) -> np.ndarray:
+                           focal: np.ndarray | None = None, reweight_iterations: int = 2,
+                           basis_t: np.ndarray | None = None) -> np.ndarray:
     """Linear N-view triangulation of normalised image points.
 
     projections: (C, 3, 4) [R | t]; xn: (C, N, 2) undistorted normalised coordinates
     (any value where weight is 0); weights: (C, N) >= 0 (0 = not seen); focal: (C,)
-    focal lengths in pixels (weights the views in pixel units; default 1).
+    focal lengths in pixels (weights the views in pixel units; default 1); basis_t:
+    (9, 4C) the transposed `normal_equation_basis`, if precomputed.
     Returns X (N, 3), NaN/inf where the views do not determine the point.
     """
     projections = np.asarray(projections, dtype=float)
     n_cams, n_points = xn.shape[:2]
-    basis_t = np.ascontiguousarray(normal_equation_basis(projections).reshape(n_cams * 4, 9).T)
+    if basis_t is None:
+        basis_t = np.ascontiguousarray(normal_equation_basis(projections).reshape(n_cams * 4, 9).T)
     focal2 = np.ones(n_cams) if focal is None else np.asarray(focal, dtype=float) ** 2
     seen = np.asarray(weights) > 0
     x = np.where(seen, xn[..., 0], 0.0)
@@ -161,12 +164,38 @@ def _rms(errors: np.ndarray, used: np.ndarray) -> np.ndarray:
         return np.sqrt(np.where(used, errors ** 2, 0.0).sum(axis=0) / n)
 
 
+@dataclass(frozen=True)
+class RigGeometry:
+    """What triangulation needs of a rig, computed once: projections (C, 3, 4) [R | t],
+    focal (C,) px, basis_t (9, 4C) the normal equations' per-camera constants."""
+
+    projections: np.ndarray
+    focal: np.ndarray
+    basis_t: np.ndarray
+
+    @classmethod
+    def of(cls, rig: Rig) -> "RigGeometry":
+        projections = np.stack([np.hstack([cam.R, cam.t[:, None]]) for cam in rig])
+        basis_t = np.ascontiguousarray(normal_equation_basis(projections).reshape(len(rig) * 4, 9).T)
+        return cls(projections, np.array([0.5 * (cam.K[0, 0] + cam.K[1, 1]) for cam in rig]), basis_t)
+
+    def pinhole_errors(self, points: np.ndarray, xn: np.ndarray) -> np.ndarray:
+        """(C, N) distance in (undistorted) pixels between each view's point and the projection."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            h = np.einsum("cij,nj->cni", self.projections[:, :, :3], points) + self.projections[:, None, :, 3]
+            return self.focal[:, None] * np.linalg.norm(h[..., :2] / h[..., 2:3] - xn, axis=-1)
+
+
 def triangulate(rig: Rig, pixels: np.ndarray, config: TriangulateConfig,
-                normalized: np.ndarray | None = None) -> Triangulation:
+                normalized: np.ndarray | None = None, geometry: RigGeometry | None = None,
+                pinhole_errors: bool = False) -> Triangulation:
     """Triangulate N points seen by the rig's C cameras, rejecting views that disagree.
 
     pixels: (C, N, 2) distorted pixel observations, NaN where not seen. `normalized`
-    may pass the undistorted normalised coordinates if already computed.
+    may pass the undistorted normalised coordinates if already computed, `geometry`
+    the rig's precomputed `RigGeometry`. Errors are reprojection errors in the
+    distorted image (or, with `pinhole_errors`, in the undistorted image: cheaper,
+    within the distortion's local scale, what tracking uses).
     A view is dropped when its error exceeds `config.max_reprojection_px` and at least
     two views remain (the view whose removal leaves the smallest RMS error goes first);
     a point left with two views whose RMS error still exceeds the limit, or with fewer
@@ -175,16 +204,20 @@ def triangulate(rig: Rig, pixels: np.ndarray, config: TriangulateConfig,
     pixels = np.asarray(pixels, dtype=float)
     n_cams, n_points = pixels.shape[:2]
     xn = undistort(rig, pixels) if normalized is None else normalized
-    projections = np.stack([np.hstack([cam.R, cam.t[:, None]]) for cam in rig])
-    focal = np.array([0.5 * (cam.K[0, 0] + cam.K[1, 1]) for cam in rig])
+    geo = geometry if geometry is not None else RigGeometry.of(rig)
     used = np.isfinite(xn).all(axis=-1)
 
     def solve(mask: np.ndarray, idx: np.ndarray | slice) -> np.ndarray:
-        return triangulate_normalized(projections, xn[:, idx], mask.astype(float), focal,
-                                      config.reweight_iterations)
+        return triangulate_normalized(geo.projections, xn[:, idx], mask.astype(float), geo.focal,
+                                      config.reweight_iterations, geo.basis_t)
+
+    def errors_of(points: np.ndarray, idx: np.ndarray | slice) -> np.ndarray:
+        if pinhole_errors:
+            return geo.pinhole_errors(points, xn[:, idx])
+        return reprojection_errors(rig, points, pixels[:, idx])
 
     points = solve(used, slice(None))
-    errors = reprojection_errors(rig, points, pixels)
+    errors = errors_of(points, slice(None))
     limit = config.max_reprojection_px
     for _ in range(n_cams - 2):
         bad = (np.where(used, errors, 0.0).max(axis=0) > limit) & (used.sum(axis=0) >= 3)
@@ -197,13 +230,13 @@ def triangulate(rig: Rig, pixels: np.ndarray, config: TriangulateConfig,
         best_used = used[:, idx].copy()
         best_errors = errors[:, idx].copy()
         for c in range(n_cams):
-            trial_used = used[:, idx].copy()
-            trial_used[c] = False
             valid = used[c, idx]
             if not valid.any():
                 continue
+            trial_used = used[:, idx].copy()
+            trial_used[c] = False
             trial_points = solve(trial_used, idx)
-            trial_errors = reprojection_errors(rig, trial_points, pixels[:, idx])
+            trial_errors = errors_of(trial_points, idx)
             rms = np.where(valid, _rms(trial_errors, trial_used), np.inf)
             better = rms < best_rms
             best_rms[better] = rms[better]

@@ -156,3 +156,43 @@ def draw_discs(shape: tuple[int, int], centres: np.ndarray, radius: float, level
         img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
     img += np.random.default_rng(seed).normal(0, noise, shape)
     return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+def render_frames(camera: Camera, positions: np.ndarray, radius_m: float = 0.003, level: float = 235,
+                  background: float = 40, noise: float = 2.0, reflections: int = 2, seed: int = 0):
+    """Grey 720p-like frames of `camera` seeing markers at `positions` (F, M, 3), one at a time.
+
+    A static blotchy background, markers as blurred discs of the sphere's apparent radius
+    drawn in local patches (sub-pixel exact, supersampled), `reflections` still bright
+    streaks (elongated: not markers), and fresh sensor noise per frame (a random window
+    into a noise buffer). Yields (H, W) uint8.
+    """
+    rng = np.random.default_rng(seed)
+    h, w = camera.height, camera.width
+    base = cv2.resize(rng.uniform(0.6, 1.4, (9, 16)).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
+    base = (background * base).astype(np.float32)
+    streaks = [(rng.uniform([50, 50], [w - 50, h - 50]), rng.uniform(0, np.pi)) for _ in range(reflections)]
+    for (cx, cy), ang in streaks:
+        d = 14 * np.array([np.cos(ang), np.sin(ang)])
+        cv2.line(base, (int(cx - d[0]), int(cy - d[1])), (int(cx + d[0]), int(cy + d[1])), 230.0, 2, cv2.LINE_AA)
+    buffer = rng.normal(0, noise, 3 * h * w).astype(np.float32)
+    px = camera.project(positions)  # (F, M, 2)
+    depth = np.linalg.norm(camera.to_camera(positions), axis=-1)
+    radius_px = camera.K[0, 0] * radius_m / depth
+    sub = (np.arange(6) + 0.5) / 6 - 0.5
+    for f in range(len(positions)):
+        img = base.copy()
+        for (cx, cy), r in zip(px[f], radius_px[f]):
+            if not (np.isfinite(cx) and 8 < cx < w - 8 and 8 < cy < h - 8):
+                continue
+            x0, x1 = int(cx - r) - 3, int(cx + r) + 4
+            y0, y1 = int(cy - r) - 3, int(cy + r) + 4
+            xs = (np.arange(x0, x1)[:, None] + sub).ravel()
+            ys = (np.arange(y0, y1)[:, None] + sub).ravel()
+            inside = (xs[None, :] - cx) ** 2 + (ys[:, None] - cy) ** 2 <= r * r
+            cover = inside.reshape(y1 - y0, 6, x1 - x0, 6).mean(axis=(1, 3)).astype(np.float32)
+            patch = img[y0:y1, x0:x1]
+            img[y0:y1, x0:x1] = cv2.GaussianBlur(patch * (1 - cover) + level * cover, (0, 0), 0.8)
+        offset = int(rng.integers(0, 2 * h * w))
+        img += buffer[offset:offset + h * w].reshape(h, w)
+        yield np.clip(img, 0, 255).astype(np.uint8)

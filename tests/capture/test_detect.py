@@ -103,3 +103,16 @@ def test_stream_pulls_one_frame_at_a_time(config):
     second = next(stream)
     assert len(pulled) == 2  # nothing decoded ahead: memory does not grow with length
     assert abs(second.centres[0, 0] - first.centres[0, 0] - 1.0) < 0.1
+
+
+def test_neighbouring_markers_do_not_pull_each_other(config):
+    # two markers of radius 5 px whose blurred rims almost touch (gap 5 px): each centre
+    # is computed from its own pixels only
+    errors = []
+    for k in range(8):
+        a = np.array([400.3 + 0.13 * k, 300.6])
+        b = a + 15.0 * np.array([np.cos(k), np.sin(k)])
+        det = detect_markers(draw_discs((720, 1280), np.stack([a, b]), 5.0, seed=k), config)
+        assert len(det) == 2
+        errors.append(match_errors(det.centres, np.stack([a, b]))[0])
+    assert np.max(errors) < 0.06
