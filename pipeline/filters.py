@@ -1,6 +1,6 @@
 """Smoothing of the jaw pose: the paper's moving average, a zero-phase Butterworth,
-their frequency responses, the chewing frequency found in the data, and the warning
-when the window would flatten the chewing it is meant to smooth.
+their frequency responses, the chewing cycles and frequency found in the data, and the
+warning when the window would flatten the chewing it is meant to smooth.
 
 Signals are (N, ...) arrays sampled at `rate_hz`, filtered along axis 0; NaN marks
 samples that do not exist (a gap in the pose) and stays NaN in the output.
@@ -107,43 +107,39 @@ def butterworth_response(frequency_hz: np.ndarray, cutoff_hz: float, rate_hz: fl
     return np.abs(h) ** 2
 
 
-def chewing_frequency(x: np.ndarray, rate_hz: float, band_hz: tuple[float, float] = (0.3, 5.0)) -> float:
-    """The dominant frequency (Hz) of a multi-channel motion (N, C), within `band_hz`.
+def cycle_onsets(opening: np.ndarray, threshold: float = 0.1) -> np.ndarray:
+    """Frame indices where a cyclic opening signal (N,) rises above `threshold` of its range.
 
-    Each channel is detrended and scaled to unit power (so metres and radians weigh
-    alike), the periodograms are summed, and the peak inside the band is refined by a
-    parabola through the three bins around it (zero padding to 8x for resolution).
-    NaN samples are bridged linearly first. NaN if the record is too short for the band.
+    The range is the 1st to 99th percentile (robust to a stray sample); NaN samples are
+    bridged linearly for this purpose (a marker lost at every full opening still leaves
+    each cycle's rise). Empty when the signal does not move.
     """
-    x = np.asarray(x, dtype=float).reshape(np.shape(x)[0], -1)
-    n = x.shape[0]
-    if n < 8 or n / rate_hz < 1.0 / band_hz[0]:
+    o = np.asarray(opening, dtype=float)
+    seen = np.isfinite(o)
+    if seen.sum() < 4:
+        return np.zeros(0, dtype=int)
+    frames = np.arange(o.size)
+    o = np.interp(frames, frames[seen], o[seen])
+    lo, hi = np.percentile(o, [1, 99])
+    if not hi > lo:
+        return np.zeros(0, dtype=int)
+    above = o > lo + threshold * (hi - lo)
+    return (np.flatnonzero(above[1:] & ~above[:-1]) + 1).astype(int)
+
+
+def chewing_frequency(opening: np.ndarray, rate_hz: float, band_hz: tuple[float, float] = (0.3, 5.0),
+                      threshold: float = 0.1) -> float:
+    """Chewing cycles per second (Hz) of an opening signal (N,) (e.g. the incisor's downward
+    displacement): cycles over the time from the first cycle onset to the last
+    (`cycle_onsets`), kept if it lies within `band_hz`. Every stroke, clenching or grinding, opens the mouth
+    once, so alternating strokes still count one cycle each, and gaps at full opening do
+    not halve the period as they would a spectrum's peak. NaN with fewer than two cycles.
+    """
+    onsets = cycle_onsets(opening, threshold)
+    if onsets.size < 2:
         return float("nan")
-    t = np.arange(n)
-    cols = []
-    for c in x.T:
-        ok = np.isfinite(c)
-        if ok.sum() < 8:
-            continue
-        c = np.interp(t, t[ok], c[ok])
-        c = signal.detrend(c)
-        power = np.sum(c * c)
-        if power > 0:
-            cols.append(c / np.sqrt(power))
-    if not cols:
-        return float("nan")
-    nfft = int(2 ** np.ceil(np.log2(8 * n)))
-    freqs = np.fft.rfftfreq(nfft, 1.0 / rate_hz)
-    spectrum = np.sum(np.abs(np.fft.rfft(np.hanning(n)[:, None] * np.array(cols).T, n=nfft, axis=0)) ** 2, axis=1)
-    inside = np.flatnonzero((freqs >= band_hz[0]) & (freqs <= band_hz[1]))
-    if inside.size < 3:
-        return float("nan")
-    k = inside[np.argmax(spectrum[inside])]
-    if 0 < k < len(spectrum) - 1:
-        a, b, c = np.log(spectrum[k - 1:k + 2] + 1e-300)
-        shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) != 0 else 0.0
-        return float(freqs[k] + shift * (freqs[1] - freqs[0]))
-    return float(freqs[k])
+    f = rate_hz * (onsets.size - 1) / float(onsets[-1] - onsets[0])
+    return f if band_hz[0] <= f <= band_hz[1] else float("nan")
 
 
 def attenuation_warning(window: int, rate_hz: float, frequency_hz: float, limit: float = 0.05) -> str | None:

@@ -30,7 +30,8 @@ radians. The frame is right-handed, so opening the mouth (incisor down and back)
 positive rotation about y; the paper's Table III gives opening as -14 deg: its sign
 about y is the opposite (see `CONVENTION`).
 
-A frame where either body has fewer than three markers (after gap filling) has no pose:
+A frame where either body has fewer than three markers (after gap filling), or markers
+that do not fit its shape (RMS residual above a limit: a wrong label), has no pose:
 NaN, reported by `missing_stretches`, never made up.
 """
 
@@ -85,6 +86,8 @@ class BodyPoses:
     skull_R, mandible_R: (F, 3, 3); skull_t, mandible_t: (F, 3) m, such that a point q in
     the body frame sits at R q + t in the capture's world; NaN where the body could not
     be fitted. skull_rms_m, mandible_rms_m: (F,) RMS marker residual of each fit, m.
+    skull_rejected, mandible_rejected: (F,) frames whose fit residual exceeded the limit
+    (a marker at odds with its body's shape, e.g. a wrong label): no pose there.
     """
 
     skull_R: np.ndarray
@@ -93,6 +96,8 @@ class BodyPoses:
     mandible_t: np.ndarray
     skull_rms_m: np.ndarray
     mandible_rms_m: np.ndarray
+    skull_rejected: np.ndarray | None = None
+    mandible_rejected: np.ndarray | None = None
 
 
 def check_markers(names: Sequence[str], marker_set: MarkerSet, source: str) -> list[int]:
@@ -143,10 +148,12 @@ def body_templates(positions: np.ndarray, marker_set: MarkerSet, rest: np.ndarra
 
 
 def body_poses(positions: np.ndarray, marker_set: MarkerSet, templates: BodyTemplates,
-               weights: np.ndarray | None = None) -> BodyPoses:
+               weights: np.ndarray | None = None, max_residual_m: float = np.inf) -> BodyPoses:
     """Fit {H} and {M} to their markers in every frame (batched Kabsch).
 
     positions: (F, M, 3) m in the marker set's order, NaN gaps; weights: optional (F, M).
+    A frame whose RMS fit residual exceeds `max_residual_m` gets no pose for that body
+    (its markers do not form the body's shape: one is wrong).
     """
     x = np.asarray(positions, dtype=float)
     out = {}
@@ -154,9 +161,51 @@ def body_poses(positions: np.ndarray, marker_set: MarkerSet, templates: BodyTemp
         idx = marker_set.index(body)
         w = None if weights is None else np.asarray(weights)[:, idx]
         R, t = rigid.kabsch(template, x[:, idx], w)
-        out[body] = (R, t, rigid.rms_residual(template, x[:, idx], R, t))
+        rms = rigid.rms_residual(template, x[:, idx], R, t)
+        rejected = rms > max_residual_m
+        R[rejected], t[rejected] = np.nan, np.nan
+        out[body] = (R, t, rms, rejected)
     return BodyPoses(out["skull"][0], out["skull"][1], out["mandible"][0], out["mandible"][1],
-                     out["skull"][2], out["mandible"][2])
+                     out["skull"][2], out["mandible"][2], out["skull"][3], out["mandible"][3])
+
+
+def reject_inconsistent(positions: np.ndarray, marker_set: MarkerSet, templates: BodyTemplates,
+                        max_residual_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Drop the markers that do not fit their body's shape, before gaps are filled.
+
+    In each frame where a body's markers fit its template with an RMS residual above
+    `max_residual_m`, one of them is wrong (a mislabelled blob): with four or more seen,
+    the one whose removal brings the fit within the limit is dropped; otherwise (three
+    markers cannot say which) all of the body's markers in that frame are. Dropped
+    samples become NaN, so gap filling treats them as any gap. Returns the positions and
+    the (F, M) mask of what was dropped.
+    """
+    x = np.array(positions, dtype=float)
+    dropped = np.zeros(x.shape[:2], dtype=bool)
+    for body, template in (("skull", templates.skull), ("mandible", templates.mandible)):
+        idx = marker_set.index(body)
+        sub = x[:, idx]
+        R, t = rigid.kabsch(template, sub)
+        bad = np.flatnonzero(rigid.rms_residual(template, sub, R, t) > max_residual_m)
+        if bad.size == 0:
+            continue
+        seen = np.isfinite(sub[bad]).all(axis=-1)
+        best = np.full(bad.size, -1)
+        if len(idx) >= 4:
+            best_rms = np.full(bad.size, np.inf)
+            for k in range(len(idx)):
+                trial = sub[bad].copy()
+                trial[:, k] = np.nan
+                Rk, tk = rigid.kabsch(template, trial)
+                rms = rigid.rms_residual(template, trial, Rk, tk)
+                better = (rms < best_rms) & (seen.sum(axis=1) >= 4) & seen[:, k]
+                best_rms[better], best[better] = rms[better], k
+            best[~(best_rms <= max_residual_m)] = -1
+        for row, frame in enumerate(bad):
+            cols = [idx[best[row]]] if best[row] >= 0 else list(idx)
+            dropped[frame, cols] |= np.isfinite(x[frame, cols]).all(axis=-1)
+            x[frame, cols] = np.nan
+    return x, dropped
 
 
 def relative_transform(poses: BodyPoses) -> tuple[np.ndarray, np.ndarray]:

@@ -27,6 +27,7 @@ import numpy as np
 from capture.markerset import jaw_model_to_jawlab
 from replay.kinematics import leg_lengths
 
+from . import filters
 from .errors import InputError
 
 # The model's landmark files that make up the paper's six muscles (per side).
@@ -242,27 +243,21 @@ def cycle_bounds(opening: np.ndarray, threshold: float = 0.1) -> np.ndarray:
     """Frame indices (N + 1,) that cut a chewing record into N cycles, or () if none.
 
     opening: (F,) how far the mouth is open (e.g. the incisor's downward displacement).
-    A cycle begins where the opening rises above `threshold` of its range (1st to 99th
-    percentile); the cut is moved back into the pause before it, by half the median pause
-    of the record, so each cycle starts and ends at rest (its periodic extension is
-    smooth). The last cycle ends one median period after its cut. NaN samples are
-    bridged linearly for this purpose only.
+    A cycle begins where the opening rises above `threshold` of its range
+    (filters.cycle_onsets); the cut is moved back into the pause before it, by half the
+    median pause of the record, so each cycle starts and ends at rest (its periodic
+    extension is smooth). The last cycle ends one median period after its cut.
     """
     from .gaps import gap_runs
 
-    o = np.asarray(opening, dtype=float)
-    ok = np.isfinite(o)
-    if ok.sum() < 4:
-        return np.zeros(0, dtype=int)
-    frames = np.arange(o.size)
-    o = np.interp(frames, frames[ok], o[ok])
-    lo, hi = np.percentile(o, [1, 99])
-    if not hi > lo:
-        return np.zeros(0, dtype=int)
-    above = o > lo + threshold * (hi - lo)
-    onsets = np.flatnonzero(above[1:] & ~above[:-1]) + 1
+    onsets = filters.cycle_onsets(opening, threshold)
     if onsets.size == 0:
         return np.zeros(0, dtype=int)
+    o = np.asarray(opening, dtype=float)
+    seen = np.isfinite(o)
+    o = np.interp(np.arange(o.size), np.flatnonzero(seen), o[seen])
+    lo, hi = np.percentile(o, [1, 99])
+    above = o > lo + threshold * (hi - lo)
     below = {stop: start for start, stop in gap_runs(~above)}
     leads = [(k - below[k]) // 2 for k in onsets[1:] if k in below]
     cuts = onsets - (int(np.median(leads)) if leads else 0)

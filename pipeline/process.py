@@ -58,6 +58,7 @@ class ProcessResult:
     fits: list[muscles.CycleFit]          # per muscle, a harmonic series per chewing cycle
     global_fits: list[muscles.HarmonicFit]  # per muscle, one series at the chewing frequency
     changes: list[dict]
+    dropped: np.ndarray | None = None     # (F, M) samples dropped as at odds with their body's shape
     missing: list[tuple[float, float, int]] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
@@ -93,17 +94,21 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
         raise InputError(f"{source}: no valid frame rate")
     time_s = markers.time_s
 
+    stage(f"{source}: bodies from the rest segment")
+    start, duration = rest_s if rest_s is not None else (config.rest_start_s, config.rest_duration_s)
+    rest = jaw.rest_mask(time_s, start, duration)
+    templates = jaw.body_templates(markers.positions, marker_set, rest, source)
+    max_residual = config.max_fit_residual_mm * 1e-3
+    consistent, dropped = jaw.reject_inconsistent(markers.positions, marker_set, templates, max_residual)
+
     stage(f"{source}: filling gaps")
     bodies = {b: [marker_set.names[i] for i in marker_set.index(b)] for b in ("skull", "mandible")}
-    filled = gaps.fill_gaps(markers.positions, marker_set.names, bodies,
+    filled = gaps.fill_gaps(consistent, marker_set.names, bodies,
                             max(int(round(config.max_interpolated_s * rate)), 0), config.interpolation,
                             config.rigid_fill, config.max_donors)
 
     stage(f"{source}: fitting skull and mandible")
-    start, duration = rest_s if rest_s is not None else (config.rest_start_s, config.rest_duration_s)
-    rest = jaw.rest_mask(time_s, start, duration)
-    templates = jaw.body_templates(filled.positions, marker_set, rest, source)
-    poses = jaw.body_poses(filled.positions, marker_set, templates)
+    poses = jaw.body_poses(filled.positions, marker_set, templates, max_residual_m=max_residual)
     R, t = jaw.relative_transform(poses)
     pose_raw = jaw.jaw_pose(R, t, marker_set.reference_point)
     missing = jaw.missing_stretches(pose_raw, time_s)
@@ -112,7 +117,9 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
 
     stage(f"{source}: smoothing")
     warnings = []
-    chewing = filters.chewing_frequency(pose_raw[~rest], rate, config.chewing_band_hz)
+    # Chewing cycles from the incisor's downward displacement: every stroke opens the mouth.
+    opening = np.where(rest, 0.0, -pose_raw[:, 2])
+    chewing = filters.chewing_frequency(opening[~rest], rate, config.chewing_band_hz, config.cycle_threshold)
     pose, description = smooth(pose_raw, rate, config)
     if config.filter_method == "moving_average":
         warning = filters.attenuation_warning(config.window_samples, rate, chewing, config.max_attenuation)
@@ -125,7 +132,6 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
     Rm, tm = jaw.pose_to_transform(muscle_pose, marker_set.reference_point)
     part_lengths = muscles.part_lengths(muscle_set, tm, Rm)
     lengths = part_lengths @ muscle_set.members.T
-    # Cycles from the incisor's downward displacement (every stroke opens the mouth).
     bounds = muscles.cycle_bounds(np.where(rest, 0.0, -muscle_pose[:, 2]), config.cycle_threshold)
     fits = [muscles.fit_cycles(time_s, lengths[:, k], bounds, config.harmonics) for k in range(lengths.shape[1])]
     global_fits = [muscles.fit_harmonics(time_s[~rest], lengths[~rest, k], chewing, config.harmonics)
@@ -133,7 +139,7 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
     changes = muscles.length_changes(muscle_set.muscle_names, lengths)
     return ProcessResult(source, marker_set, markers, filled, templates, poses, time_s, pose_raw, pose, rest,
                          rate, chewing, description, table, muscle_set, lengths, config.muscle_pose, part_lengths, fits, global_fits, changes,
-                         missing, warnings)
+                         dropped, missing, warnings)
 
 
 # --- writing -----------------------------------------------------------------------------------
@@ -194,9 +200,19 @@ def report_lines(result: ProcessResult) -> list[str]:
     lines = [f"{result.source}: {result.markers.n_frames} frames at {result.rate_hz:g} Hz, "
              f"{len(result.marker_set)} markers; rest segment {result.rest.sum()} frames; "
              f"markers sit {result.templates.anatomy_rms_m * 1e3:.2f} mm RMS off the nominal layout"]
+    if result.dropped is not None and result.dropped.any():
+        counts = result.dropped.sum(axis=0)
+        lines.append("dropped as at odds with their body's shape (a wrong label?): " + ", ".join(
+            f"{n} {c} frames" for n, c in zip(result.marker_set.names, counts) if c))
     lines += [f"gaps: {line}" for line in result.filled.summary()]
+    rejected = result.poses.skull_rejected | result.poses.mandible_rejected
     for t0, t1, count in result.missing:
-        lines.append(f"no jaw pose from {t0:.3f} to {t1:.3f} s ({count} frames): too few skull or mandible markers")
+        a, b = np.searchsorted(result.time_s, [t0, t1])
+        why = ("markers at odds with the body's shape (a wrong label?)" if rejected[a:b + 1].all()
+               else "too few skull or mandible markers (seen, or left after dropping those at odds with "
+                    "their body's shape)" if not rejected[a:b + 1].any()
+               else "too few markers, or markers at odds with the body's shape")
+        lines.append(f"no jaw pose from {t0:.3f} to {t1:.3f} s ({count} frames): {why}")
     lines.append(f"chewing frequency found in the data: {result.chewing_hz:.2f} Hz")
     lines.append(f"smoothing: {result.filter_description}")
     lines += [f"warning: {w}" for w in result.warnings]

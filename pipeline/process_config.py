@@ -22,6 +22,7 @@ class ProcessingConfig:
     interpolation: str = "cubic"
     rigid_fill: bool = True
     max_donors: int = 6
+    max_fit_residual_mm: float = 1.0
     filter_method: str = "moving_average"
     window_samples: int = 200
     max_attenuation: float = 0.05
@@ -69,6 +70,7 @@ def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
         interpolation=str(_get(doc, path, "gaps", "interpolation", str, d.interpolation)),
         rigid_fill=bool(_get(doc, path, "gaps", "rigid_fill", bool, d.rigid_fill)),
         max_donors=int(_get(doc, path, "gaps", "max_donors", int, d.max_donors)),
+        max_fit_residual_mm=float(_get(doc, path, "bodies", "max_fit_residual_mm", num, d.max_fit_residual_mm)),
         filter_method=str(_get(doc, path, "filter", "method", str, d.filter_method)),
         window_samples=int(_get(doc, path, "filter", "window_samples", int, d.window_samples)),
         max_attenuation=float(_get(doc, path, "filter", "max_attenuation", num, d.max_attenuation)),

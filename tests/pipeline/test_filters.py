@@ -94,14 +94,20 @@ def test_butterworth_keeps_gaps_and_filters_around_them():
     assert np.abs(y[:, 1] - x[:, 1]).max() < 0.02  # edges: odd-reflection padding
 
 
-def test_chewing_frequency_is_found_beside_a_rest_segment_and_noise():
+def test_chewing_frequency_counts_cycles_through_rest_noise_gaps_and_alternating_strokes():
     rng = np.random.default_rng(5)
     rate = 120.0
     t = np.arange(int(rate * 15)) / rate
     chew = 1.37
-    z = np.where(t > 2, -8e-3 * (1 - np.cos(2 * np.pi * chew * (t - 2))), 0.0)
-    ry = np.where(t > 2, 0.1 * (1 - np.cos(2 * np.pi * chew * (t - 2))) + 0.02 * np.sin(4 * np.pi * chew * t), 0.0)
-    pose = np.stack([1e-3 * t, np.zeros_like(t), z, np.zeros_like(t), ry, np.zeros_like(t)], 1)
-    pose += rng.normal(0, [1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3], pose.shape)
-    pose[500:520] = np.nan
-    assert filters.chewing_frequency(pose, rate) == pytest.approx(chew, abs=0.02)
+    phase = np.clip(t - 2, 0, None) * chew
+    cycle, u = np.floor(phase), phase % 1
+    # Alternating strokes: a deep opening, then a shallow one with a second bump (grinding).
+    deep = 8e-3 * 0.5 * (1 - np.cos(2 * np.pi * np.clip(u / 0.7, 0, 1)))
+    shallow = 3e-3 * np.sin(np.pi * np.clip(u / 0.7, 0, 1)) ** 2 * (1 + 0.5 * np.cos(4 * np.pi * u))
+    opening = np.where(t > 2, np.where(cycle % 2 == 0, deep, shallow), 0.0)
+    opening += rng.normal(0, 5e-5, t.shape)
+    opening[(u > 0.25) & (u < 0.45) & (cycle % 2 == 0)] = np.nan  # lost at every full opening
+    assert filters.chewing_frequency(opening, rate) == pytest.approx(chew, rel=0.01)
+    onsets = filters.cycle_onsets(opening)
+    assert len(onsets) == int(phase[-1]) + 1
+    assert np.isnan(filters.chewing_frequency(np.zeros(500), rate))

@@ -93,3 +93,45 @@ def test_bad_marker_input_is_one_clear_error(marker_set):
     s.positions[:200, 4] = np.nan
     with pytest.raises(InputError, match="jaw_left not seen in the rest segment"):
         jaw.body_templates(s.positions, marker_set, jaw.rest_mask(s.time_s, 0, 0.45), "x")
+
+
+def test_a_wrong_label_is_dropped_not_fitted(marker_set):
+    s = synthetic.make(marker_set, noise_sd=1e-5, seconds=3)
+    templates = jaw.body_templates(s.positions, marker_set, jaw.rest_mask(s.time_s, 0.0, 0.45))
+    bad = s.positions.copy()
+    jl = marker_set.names.index("jaw_left")
+    # Another blob, 12 mm in front. (Three markers only show a wrong one through the shape of
+    # their triangle: a shift out of its plane changes the shape to second order only.)
+    bad[200:240, jl] += [0.012, 0.0, 0.0]
+    cleaned, dropped = jaw.reject_inconsistent(bad, marker_set, templates, 1e-3)
+    mandible = marker_set.index("mandible")
+    # Three markers cannot say which is wrong: the mandible is dropped there, the skull kept.
+    assert dropped[200:240][:, mandible].all() and not dropped[:200].any() and not dropped[240:].any()
+    assert not dropped[:, marker_set.index("skull")].any()
+    poses = jaw.body_poses(cleaned, marker_set, templates)
+    assert np.isnan(poses.mandible_R[200:240]).all() and np.isfinite(poses.mandible_R[240:]).all()
+    # Without the check the fit is wrong by far more than the noise.
+    R, t = jaw.relative_transform(jaw.body_poses(bad, marker_set, templates))
+    wrong = jaw.jaw_pose(R, t, marker_set.reference_point)[200:240] - s.pose[200:240]
+    assert np.abs(np.degrees(wrong[:, 3:])).max() > 1.0
+
+
+def test_with_four_markers_only_the_wrong_one_is_dropped(marker_set):
+    import dataclasses
+
+    extra = np.array([[0.06, 0.03, 0.02]])  # a fourth mandible marker (jawlab frame, m)
+    ms4 = dataclasses.replace(
+        marker_set, names=marker_set.names + ("jaw_extra",), bodies=marker_set.bodies + ("mandible",),
+        positions=np.vstack([marker_set.positions, extra]), diameters=np.r_[marker_set.diameters, 6e-3])
+    s = synthetic.make(ms4, noise_sd=1e-5, seconds=3)
+    templates = jaw.body_templates(s.positions, ms4, jaw.rest_mask(s.time_s, 0.0, 0.45))
+    bad = s.positions.copy()
+    bad[100:120, 4] += [0.0, 0.012, 0.0]
+    cleaned, dropped = jaw.reject_inconsistent(bad, ms4, templates, 1e-3)
+    assert dropped[100:120, 4].all() and dropped.sum() == 20
+    R, t = jaw.relative_transform(jaw.body_poses(cleaned, ms4, templates))
+    pose = jaw.jaw_pose(R, t, ms4.reference_point)
+    without = s.positions.copy()
+    without[100:120, 4] = np.nan  # as if that marker had not been seen there
+    R, t = jaw.relative_transform(jaw.body_poses(without, ms4, templates))
+    assert np.allclose(pose, jaw.jaw_pose(R, t, ms4.reference_point), atol=1e-12)
