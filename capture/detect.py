@@ -33,6 +33,8 @@ class DetectConfig:
     min_contrast: float
     roi_margin_px: int
     noise_sigmas: float
+    search_margin_px: float
+    full_frame_every: int
 
     @classmethod
     def from_dict(cls, d: dict) -> "DetectConfig":
@@ -99,12 +101,20 @@ def blob_centre(roi: np.ndarray, mask: np.ndarray, noise_sigmas: float,
     return m["m10"] / m["m00"], m["m01"] / m["m00"], peak, peak - background, elongation
 
 
-def detect_markers(image: np.ndarray, config: DetectConfig) -> Detections:
+def detect_markers(image: np.ndarray, config: DetectConfig,
+                   region: tuple[int, int, int, int] | None = None) -> Detections:
     """Sub-pixel centres of the marker-like bright blobs of one image.
 
-    image: (H, W) uint8 grey (or RGB, converted). Returns the accepted blobs.
+    image: (H, W) uint8 grey (or RGB, converted). region: (x0, y0, x1, y1) pixels to
+    search (default the whole image); centres are in the whole image's pixels either way.
+    Returns the accepted blobs.
     """
     grey = to_grey(image)
+    if region is not None:
+        x0, y0, x1, y1 = region
+        found = detect_markers(grey[y0:y1, x0:x1], config)
+        found.centres += (x0, y0)
+        return found
     _, binary = cv2.threshold(grey, config.threshold, 255, cv2.THRESH_BINARY)
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:

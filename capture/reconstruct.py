@@ -1,8 +1,10 @@
 """From a session's videos, its calibrated rig and the marker set to 3D marker trajectories.
 
 One pass over the videos, all cameras in step, one frame of each at a time:
-decode (capture.video) and detect the markers (capture.detect) in one thread per
-camera, label them (capture.track) in the caller's. Only the labelled pixels are kept, (F, C, M, 2), so memory does
+decode (capture.video, one thread per camera), detect the markers
+(capture.detect) where the tracker can use them (around the predicted markers,
+the whole image now and then and whenever a body is lost), label them
+(capture.track). Only the labelled pixels are kept, (F, C, M, 2), so memory does
 not grow with the frame size and grows with the length only by those few floats.
 Then one batched triangulation of every marker of every frame (capture.triangulate).
 
@@ -161,15 +163,20 @@ def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, c
     tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate)
     times = np.empty(n_frames)
     detect = config.detect
-    steps: Iterable = per_frame_in_step(paths, lambda image: detect_markers(image, detect).centres)
+    steps: Iterable = per_frame_in_step(paths, lambda image: image)
     if progress is not None:
         steps = progress(steps, n_frames, "markers")
     count = 0
-    for time_s, centres in steps:
+    for time_s, images in steps:
         if count < n_frames:
             times[count] = time_s
+        # between full-frame searches, only where the tracker can use what is found
+        if count % detect.full_frame_every == 0:
+            regions = [None] * len(images)
+        else:
+            regions = tracker.search_regions(detect.search_margin_px)
+        tracker.update([detect_markers(image, detect, region).centres for image, region in zip(images, regions)])
         count += 1
-        tracker.update(centres)
     if count != n_frames:
         raise InputError(f"{paths[0]}: decoded {count} frames, the container says {n_frames}")
     if not tracker.identified:

@@ -145,7 +145,9 @@ class MarkerTracker:
         self.rig = rig
         self.marker_set = marker_set
         self.config = config
-        self.tri_config = TriangulateConfig(config.max_reprojection_px, triangulate_config.reweight_iterations)
+        # tracking only needs each marker's point to check labels and predict: one linear
+        # pass (the final, batched triangulation reweights)
+        self.tri_config = TriangulateConfig(config.max_reprojection_px, 0)
         self._P = pinhole_projections(rig)
         self._Pn = normalized_projections(rig)
         self._geometry = RigGeometry.of(rig)
@@ -180,6 +182,29 @@ class MarkerTracker:
             return
         self._labels.append(self._step(views, self._state))
 
+    def search_regions(self, margin_px: float) -> list[tuple[int, int, int, int] | None]:
+        """Where each camera's next frame can hold detections the tracker will use:
+        (x0, y0, x1, y1) around the projections of the markers' predicted positions,
+        `margin_px` wider; None (the whole image) before identification or while a body
+        is lost (it is looked for anywhere)."""
+        state = self._state
+        if state is None or (state.lost > 0).any():
+            return [None] * len(self.rig)
+        predicted = state.position + state.velocity
+        regions: list[tuple[int, int, int, int] | None] = []
+        for cam in self.rig:
+            with np.errstate(invalid="ignore"):
+                px = cam.project(predicted)
+            if not np.isfinite(px).all():
+                regions.append(None)
+                continue
+            lo = np.floor(px.min(axis=0) - margin_px).astype(int)
+            hi = np.ceil(px.max(axis=0) + margin_px).astype(int)
+            x0, y0 = max(lo[0], 0), max(lo[1], 0)
+            x1, y1 = min(hi[0], cam.width), min(hi[1], cam.height)
+            regions.append((x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None)
+        return regions
+
     def labelled_pixels(self) -> np.ndarray:
         """(F, C, M, 2) labelled distorted pixels of every frame so far (NaN where not found)."""
         labels = self._labels + [self._empty] * len(self._pending)
@@ -208,6 +233,9 @@ class MarkerTracker:
             return False
         position = cands.points[match.assignment]
         self._shape = position.copy()
+        self._shape_distances = np.linalg.norm(position[:, None] - position[None], axis=-1)
+        bodies = np.array(self.marker_set.bodies)
+        self._same_body = bodies[:, None] == bodies[None, :]
         n_markers = len(self.marker_set)
         self._state = _State(position, np.zeros((n_markers, 3)), np.zeros(n_markers, dtype=int),
                              np.zeros(len(self._bodies), dtype=int), np.ones(n_markers, dtype=bool))
@@ -243,13 +271,21 @@ class MarkerTracker:
         for c in range(n_cams):
             if len(views.uv[c]) == 0:
                 continue
-            dist = np.linalg.norm(projected[c][:, None] - views.uv[c][None], axis=-1)
-            dist = np.where(np.isfinite(dist), dist, np.inf)
-            cost = np.where(dist < gate[:, None], dist, 1e6)
-            rows, cols = linear_sum_assignment(cost)
-            ok = cost[rows, cols] < 1e6
-            chosen[c, rows[ok]] = cols[ok]
-            gap[c, rows[ok]] = dist[rows[ok], cols[ok]]
+            diff = projected[c][:, None] - views.uv[c][None]
+            dist = np.sqrt((diff * diff).sum(axis=-1))
+            inside = dist < gate[:, None]  # False for NaN (a marker behind the camera)
+            hits = inside.sum(axis=1)
+            if (hits <= 1).all() and (inside.sum(axis=0) <= 1).all():
+                # each marker has at most one detection in its gate and no two share one
+                rows = np.flatnonzero(hits)
+                cols = inside[rows].argmax(axis=1)
+            else:
+                cost = np.where(inside, dist, 1e6)
+                rows, cols = linear_sum_assignment(cost)
+                ok = cost[rows, cols] < 1e6
+                rows, cols = rows[ok], cols[ok]
+            chosen[c, rows] = cols
+            gap[c, rows] = dist[rows, cols]
         # a view much further from the prediction than the marker's other views took a
         # neighbouring blob (a reflection): drop it before it pulls the triangulation
         ranked = np.sort(gap, axis=0)  # inf (no detection) last
@@ -286,10 +322,12 @@ class MarkerTracker:
             rays[m] = (self._centres[c], direction)
             measured[m] = closest_on_ray(self._centres[c], direction, predicted[m])
             weight[m] = 0.3
-        taken = [set() for _ in range(n_cams)]
-        for c, m in zip(*np.nonzero(np.isfinite(labels[..., 0]))):
-            taken[c].add(int(chosen[c, m]))
-        for m in np.flatnonzero(single >= 0):
+        lonely = np.flatnonzero(single >= 0)
+        taken: list[set[int]] = [set() for _ in range(n_cams)]
+        if lonely.size:
+            for c, m in zip(*np.nonzero(np.isfinite(labels[..., 0]))):
+                taken[c].add(int(chosen[c, m]))
+        for m in lonely:
             radius = min(cfg.rescue_base_mm + cfg.rescue_growth_mm * state.age[m], cfg.rescue_radius_mm) * 1e-3
             found = self._rescue(views, int(single[m]), int(chosen[single[m], m]), predicted[m], taken, radius)
             if found is None:
@@ -344,13 +382,17 @@ class MarkerTracker:
         assert self._shape is not None
         ok = np.ones(len(points), dtype=bool)
         tol = self.config.shape_tol_mm * 1e-3
+        with np.errstate(invalid="ignore"):
+            diff = points[:, None] - points[None]
+            off_shape = np.abs(np.sqrt((diff * diff).sum(axis=-1)) - self._shape_distances) > tol
+        off_shape &= self._same_body & full[:, None] & full[None, :]
+        if not off_shape.any():
+            return ok
         for idx in self._bodies:
             seen = idx[full[idx]]
             if len(seen) < 2:
                 continue
-            d = np.linalg.norm(points[seen, None] - points[None, seen], axis=-1)
-            d0 = np.linalg.norm(self._shape[seen, None] - self._shape[None, seen], axis=-1)
-            bad = np.abs(d - d0) > tol
+            bad = off_shape[np.ix_(seen, seen)]
             if not bad.any():
                 continue
             if len(seen) == 2:
