@@ -244,9 +244,10 @@ def c3d_markers(path: Path, marker_set: MarkerSet, config: ProcessingConfig) -> 
 
 
 def session_markers(folder: Path, marker_set_path: Path | None = None):
-    """A session folder's reconstructed markers, its marker set, its rest segment (or None) and
-    its output folder default. Calibrates first when the folder has no cameras.toml."""
-    from capture.reconstruct import reconstruct
+    """A session folder's reconstructed markers, the session, and the labelled 2D detections
+    (F, C, M, 2) they came from (shown in process.rrd). Calibrates first when the folder has
+    no cameras.toml."""
+    from capture.reconstruct import reconstruct_views
 
     from .session import load_session
 
@@ -258,8 +259,8 @@ def session_markers(folder: Path, marker_set_path: Path | None = None):
         calibrate(session)
         session = load_session(folder)
     stage(f"{folder}: reconstructing markers")
-    markers = reconstruct(session)
-    return markers, session
+    views = reconstruct_views(session)
+    return views.trajectories, session, views.pixels
 
 
 def run(args) -> int:
@@ -279,7 +280,7 @@ def run(args) -> int:
         rest = None
         out = Path(args.out) if args.out is not None else source.parent
     elif source.is_dir():
-        markers, session = session_markers(source)
+        markers, session, pixels = session_markers(source)
         marker_set = session.marker_set
         rest = getattr(session, "rest_s", None)
         out = Path(args.out) if args.out is not None else source / "out"
