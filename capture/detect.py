@@ -2,8 +2,9 @@
 
 Method: a global threshold, the external contours of the thresholded image
 (OpenCV), then per blob the intensity-weighted centre of mass over the blob's
-bounding box plus a margin, with the local background (mean of the box's pixels
-outside the blob) and its noise removed from the weights. Blobs are rejected by size,
+bounding box plus a margin, weighted by the grey level above the threshold (a
+level uniform over the box: no bias for a symmetric blob, no weight for the
+background's noise). Blobs are rejected by size,
 circularity of the outline, elongation of the intensity distribution and
 contrast against the local background.
 
@@ -32,7 +33,6 @@ class DetectConfig:
     max_elongation: float
     min_contrast: float
     roi_margin_px: int
-    noise_sigmas: float
     search_margin_px: float
     full_frame_every: int
 
@@ -71,24 +71,19 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def blob_centre(roi: np.ndarray, mask: np.ndarray, noise_sigmas: float,
-                region: np.ndarray | None = None) -> tuple[float, float, float, float, float] | None:
+def blob_centre(roi: np.ndarray, level: int, region: np.ndarray | None = None) -> tuple[float, float, float, float, float] | None:
     """Intensity-weighted centre of the blob in `roi` (uint8 grey), in roi pixel coordinates.
 
-    mask: the roi's thresholded pixels of this blob (255); region: the pixels that may
-    carry weight (default all of the roi). The background is the mean of the region's
-    pixels outside the mask and its noise their standard deviation; weights are the grey
-    levels above background + `noise_sigmas` noise (a level uniform over the region, so
-    a symmetric blob's centre is not biased by it). Returns (x, y, peak, contrast,
-    elongation) or None if no pixel carries weight.
+    region: the pixels that may carry weight, 255 (default all of the roi). Weights are the grey levels above `level`
+    (the detection threshold: a level uniform over the roi does not bias a symmetric
+    blob's centre, and leaves out the background and its noise). Returns (x, y, peak,
+    contrast (peak minus the roi's darkest pixel), elongation) or None if no pixel
+    carries weight.
     """
-    outside = cv2.bitwise_not(mask) if region is None else cv2.bitwise_and(region, cv2.bitwise_not(mask))
-    mean, std = cv2.meanStdDev(roi, mask=outside)
-    background = float(mean[0, 0])
-    weights = cv2.subtract(roi.astype(np.float32), background + noise_sigmas * float(std[0, 0]))
-    np.maximum(weights, 0, out=weights)
+    darkest, peak, _, _ = cv2.minMaxLoc(roi)
+    weights = cv2.subtract(roi, level)
     if region is not None:
-        weights[region == 0] = 0
+        weights = cv2.bitwise_and(weights, region)
     m = cv2.moments(weights)
     if m["m00"] <= 0:
         return None
@@ -97,8 +92,7 @@ def blob_centre(roi: np.ndarray, mask: np.ndarray, noise_sigmas: float,
     spread = np.sqrt(4 * mu11 * mu11 + (mu20 - mu02) ** 2)
     major, minor = mu20 + mu02 + spread, mu20 + mu02 - spread
     elongation = float(np.sqrt(major / minor)) if minor > 0 else np.inf
-    peak = cv2.minMaxLoc(roi, mask)[1]
-    return m["m10"] / m["m00"], m["m01"] / m["m00"], peak, peak - background, elongation
+    return m["m10"] / m["m00"], m["m01"] / m["m00"], peak, peak - darkest, elongation
 
 
 def detect_markers(image: np.ndarray, config: DetectConfig,
@@ -121,24 +115,26 @@ def detect_markers(image: np.ndarray, config: DetectConfig,
         return Detections.empty()
     height, width = grey.shape
     margin = config.roi_margin_px
+    level = max(int(config.threshold) - 1, 0)
     boxes = np.array([cv2.boundingRect(c) for c in contours]).reshape(-1, 4)
-    big = boxes[:, 2] * boxes[:, 3] >= config.min_area_px
+    big = np.flatnonzero(boxes[:, 2] * boxes[:, 3] >= config.min_area_px)
+    # boxes (grown by the margin) that reach into each other
+    lo = boxes[big, :2] - margin
+    hi = boxes[big, :2] + boxes[big, 2:] + margin
+    crowded = ((lo[:, None] < hi[None]) & (hi[:, None] > lo[None])).all(axis=-1).sum(axis=1) > 1
     rows = []
-    for k in np.flatnonzero(big):
+    for k, crowd in zip(big, crowded):
         contour = contours[k]
         x, y, w, h = boxes[k]
         x0, y0 = max(x - margin, 0), max(y - margin, 0)
         x1, y1 = min(x + w + margin, width), min(y + h + margin, height)
         mask = binary[y0:y1, x0:x1]
-        near = big & (boxes[:, 0] < x1) & (boxes[:, 0] + boxes[:, 2] > x0) & \
-            (boxes[:, 1] < y1) & (boxes[:, 1] + boxes[:, 3] > y0)
-        if near.sum() > 1:
-            # another blob reaches into this one's box: keep to this blob's own pixels and
-            # the margin around them, or the neighbour's rim pulls the centre
-            own = np.zeros(mask.shape, np.uint8)
-            cv2.drawContours(own, [contour], -1, 255, -1, offset=(-x0, -y0))
-            mask = cv2.bitwise_and(mask, own)
-            region = cv2.dilate(own, np.ones((2 * margin + 1, 2 * margin + 1), np.uint8))
+        if crowd:
+            # another blob reaches into this one's box: keep to this blob's own pixels, or
+            # the neighbour's pull the centre
+            region = np.zeros(mask.shape, np.uint8)
+            cv2.drawContours(region, [contour], -1, 255, -1, offset=(-x0, -y0))
+            mask = cv2.bitwise_and(mask, region)
         else:
             region = None
         area = cv2.countNonZero(mask)
@@ -151,7 +147,7 @@ def detect_markers(image: np.ndarray, config: DetectConfig,
             circularity = 4 * np.pi * area / (perimeter + np.pi) ** 2 if perimeter > 0 else 0.0
             if circularity < config.min_circularity:
                 continue
-        found = blob_centre(grey[y0:y1, x0:x1], mask, config.noise_sigmas, region)
+        found = blob_centre(grey[y0:y1, x0:x1], level, region)
         if found is None:
             continue
         cx, cy, peak, contrast, elongation = found

@@ -162,7 +162,27 @@ def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, c
     n_frames, rate_hz = _check_videos(paths, rig)
     tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate)
     times = np.empty(n_frames)
-    detect = config.detect
+    import cv2
+
+    # OpenCV's own worker threads would wait on cores the decoders hold; detection works
+    # on small regions and gains nothing from them
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        count = _track_frames(paths, tracker, config.detect, times, n_frames, progress)
+    finally:
+        cv2.setNumThreads(cv_threads)
+    if count != n_frames:
+        raise InputError(f"{paths[0]}: decoded {count} frames, the container says {n_frames}")
+    if not tracker.identified:
+        raise InputError(f"{paths[0].parent}: the marker set ({len(marker_set)} markers) was never found "
+                         "in the videos (no frame shows all of them in two or more cameras)")
+    return tracker.labelled_pixels(), times, rate_hz
+
+
+def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfig, times: np.ndarray,
+                  n_frames: int, progress: Progress | None) -> int:
+    """Decode, detect and track every frame; fills `times`; returns the number of frames."""
     steps: Iterable = per_frame_in_step(paths, lambda image: image)
     if progress is not None:
         steps = progress(steps, n_frames, "markers")
@@ -177,12 +197,7 @@ def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, c
             regions = tracker.search_regions(detect.search_margin_px)
         tracker.update([detect_markers(image, detect, region).centres for image, region in zip(images, regions)])
         count += 1
-    if count != n_frames:
-        raise InputError(f"{paths[0]}: decoded {count} frames, the container says {n_frames}")
-    if not tracker.identified:
-        raise InputError(f"{paths[0].parent}: the marker set ({len(marker_set)} markers) was never found "
-                         "in the videos (no frame shows all of them in two or more cameras)")
-    return tracker.labelled_pixels(), times, rate_hz
+    return count
 
 
 def triangulate_labelled(rig: Rig, labelled: np.ndarray, config: TriangulateConfig):
