@@ -80,6 +80,16 @@ class Safety:
 
 
 @dataclass(frozen=True)
+class ForceControl:
+    """When force tracking acts (ForceLoop): engage_distance m, approach_speed m/s,
+    release_time s."""
+
+    engage_distance: float
+    approach_speed: float
+    release_time: float
+
+
+@dataclass(frozen=True)
 class ControlSettings:
     """Everything in data/control.toml.
 
@@ -94,6 +104,7 @@ class ControlSettings:
     pid: PidGains
     impedance: ImpedanceParams
     fuzzy: FuzzySystem
+    force_control: ForceControl
     rate_time_constant: float
     contact_threshold: float
     safety: Safety
@@ -196,12 +207,25 @@ class ForceLoop:
     rate along the normal, and returns the filter offset d (m, into the surface), its rate
     d' (m/s) and whether the safety layer held the reference this step. Pure impedance
     (fuzzy=False) keeps G = 0. The state (rate of force, G, filter, guard) lives here.
+
+    Engagement (fuzzy mode): force tracking is engaged while the *reference* is within
+    engage_distance of the surface `zeta_surface` (= side * z_e) or past it. Engaged and in
+    contact, the fuzzy block drives G; engaged but not yet in contact, G grows at
+    K v_approach / F_ref, so the modified reference approaches the surface at about
+    v_approach (a guarded move: a trajectory that only just reaches the surface still makes
+    contact); disengaged, G relaxes to 0 with release_time, so the platform follows its
+    trajectory away from the surface again (a jaw that opens lets go).
     """
 
-    def __init__(self, settings: ControlSettings, fuzzy: bool, dt: float):
+    def __init__(self, settings: ControlSettings, fuzzy: bool, dt: float, zeta_surface: float = math.inf):
         self.system = settings.fuzzy
         self.fuzzy = fuzzy
         self.dt = dt
+        self.zeta_surface = zeta_surface
+        fc = settings.force_control
+        self.engage_distance = fc.engage_distance
+        self.approach_rate = settings.impedance.stiffness * fc.approach_speed  # x 1/F_ref: dG/dt, 1/s
+        self.release = dt / (fc.release_time + dt)
         Phi, Gam = impedance_discretisation(settings.impedance, dt)
         self.phi = Phi.tolist()
         self.gam = Gam.tolist()
@@ -227,8 +251,14 @@ class ForceLoop:
             self.touched = True
             self.zeta_touch = zeta  # where the surface was found (conservative by < one step)
         gain_before = self.gain
-        if self.fuzzy and contact and force_ref > 0:
-            self.gain += dt * gain_rate(self.system, force_ref, force_ref - force, self.rate)
+        if self.fuzzy:
+            if force_ref > 0 and self.zeta_surface - zeta_ref <= self.engage_distance:
+                if contact:
+                    self.gain += dt * gain_rate(self.system, force_ref, force_ref - force, self.rate)
+                else:
+                    self.gain += dt * self.approach_rate / force_ref
+            elif self.gain != 0.0:
+                self.gain -= self.release * self.gain  # backward Euler: stable at any dt
         f_in = filter_input(self.gain, force_ref, force)
         (p00, p01), (p10, p11) = self.phi
         g0, g1 = self.gam
@@ -298,6 +328,11 @@ def load_control(path: str | Path | None = None) -> ControlSettings:
                          gain=_fuzzy_variable(fz.section("gain_rate"), "gain_rate", len(terms)),
                          rules=tuple(rules))
 
+    fc = doc.section("force_control")
+    force_control = ForceControl(engage_distance=fc.number("engage_distance_m", low=0.0),
+                                 approach_speed=fc.number("approach_speed_m_s", low=0.0),
+                                 release_time=fc.number("release_time_s", low=0.0))
+
     sensor = doc.section("force_sensor")
     tau = sensor.number("rate_time_constant_s", low=0.0)
     threshold = sensor.number("contact_threshold_n", low=0.0)
@@ -314,6 +349,7 @@ def load_control(path: str | Path | None = None) -> ControlSettings:
     doc.finish()
     if not math.isfinite(tau):
         raise sensor.fail("rate_time_constant_s", "must be finite")
-    return ControlSettings(source=str(path), pid=pid, impedance=imp, fuzzy=system, rate_time_constant=tau,
+    return ControlSettings(source=str(path), pid=pid, impedance=imp, fuzzy=system, force_control=force_control,
+                           rate_time_constant=tau,
                            contact_threshold=threshold, safety=safety, time_step=dt,
                            dynamics_update_steps=every, reference_time_step=dt_ref)

@@ -258,7 +258,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     b_skew = skew(b_pts)  # (6, 3, 3): b x w = b_skew @ w
     lo, hi = robot.stroke_min + safety.stroke_margin, robot.stroke_max - safety.stroke_margin
     side = batch.side
-    loops = [ForceLoop(settings, bool(batch.fuzzy[b]), dt) for b in range(B)]
+    loops = [ForceLoop(settings, bool(batch.fuzzy[b]), dt, batch.side[b] * batch.surface_z[b]) for b in range(B)]
 
     # The reference legs, precomputed over the run. The filter only shifts the reference
     # along z by s d, so with v0 the leg vectors and pv0 the platform points' velocities of
@@ -295,6 +295,9 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     eye6 = np.eye(6)
     K_step = Minv = c = None
     runs = list(zip(loops, side_l, zs_l, k_l))
+    l_prev = np.sqrt(Q[0][:, 0])  # the reference legs at t_0 (no filter offset yet)
+    ldot_prev = Q[0][:, 3] / l_prev
+    d_now = [0.0] * B
     for n in range(S):
         # Actual legs (eqs. 2-4): r = R b, unit vectors u, J = [u, r x u], with
         # r x u = R (b x R^T u).
@@ -313,54 +316,59 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
             offset_c = None
             zc = p[:, 2].tolist()
 
-        # Contact (eq. 9) from the actual pose, and the force side of the controller.
-        coefs, Fs, ds, helds, wz = [], [], [], [], []
-        zr, dzr, fr = zeta_ref[n], dzeta_ref[n], force_ref[n]
+        # Contact (eq. 9) from the actual pose, and the force side of the controller, which
+        # sets the modified reference for the end of the step (m = n + 1).
+        m = n + 1 if n + 1 < S else n
+        coefs, Fs, helds, wz = [], [], [], []
+        zr, dzr, fr = zeta_ref[m], dzeta_ref[m], force_ref[n]
         for b, (loop, s_b, z_e, k_e) in enumerate(runs):
             Fb = k_e * max(s_b * (zc[b] - z_e), 0.0)
             d, dd, h = loop.step(Fb, s_b * zc[b], fr[b], zr[b], dzr[b])
             coefs.append(((1.0, 2.0 * s_b * d, d * d, 0.0, 0.0), (0.0, s_b * dd, d * dd, 1.0, s_b * d)))
             Fs.append(Fb)
-            ds.append(d)
             helds.append(h)
             wz.append(-s_b * Fb)
 
-        # Modified reference legs; strokes clamped inside their limits.
-        lv = np.array(coefs) @ Q[n]  # (B, 2, 6): |v|^2 and v.pv
+        # Modified reference legs at the end of the step; strokes clamped inside their limits.
+        lv = np.array(coefs) @ Q[m]  # (B, 2, 6): |v|^2 and v.pv
         l_ref = np.sqrt(lv[:, 0])
         ldot_ref = lv[:, 1] / l_ref
         if np.abs(l_ref - mid).max() > half:
             clamped = np.abs(l_ref - mid) > half
             l_ref = np.clip(l_ref, lo, hi)
             ldot_ref = np.where(clamped, 0.0, ldot_ref)
-            stroke_limited[:, n] = clamped.any(axis=1)
+            stroke_limited[:, m] = clamped.any(axis=1)
 
-        # PID (eq. 7) and the contact wrench on the platform (a force along z at the contact point).
-        err = l_ref - length
-        f = Pg * err + Dg * (ldot_ref - ldot) + Ig * sigma
+        # The contact wrench on the platform: a force along z at the contact point.
         w = np.zeros((B, 6))
         w[:, 2] = wz
         if has_point:
             w[:, 3] = offset_c[:, 1] * w[:, 2]
             w[:, 4] = -offset_c[:, 0] * w[:, 2]
 
+        # The record of sample n: the state at t_n and the PID forces (eq. 7) there.
+        f_now = Pg * (l_prev - length) + Dg * (ldot_prev - ldot) + Ig * sigma
         rec_p.append(p)
         rec_R.append(R)
         rec_len.append(length)
-        rec_f.append(f)
+        rec_f.append(f_now)
         rec_F.append(Fs)
         rec_G.append([loop.gain for loop in loops])
-        rec_d.append(ds)
+        rec_d.append(d_now)
         rec_held.append(helds)
+        d_now = [loop.delta for loop in loops]
         if n == S - 1:
             break
 
         if rk4:
-            p, R, V, sigma = _rk4_step(robot, batch, p, R, V, sigma, l_ref, ldot_ref, dt, Pg, Ig, Dg)
+            p, R, V, sigma = _rk4_step(robot, batch, p, R, V, sigma, (l_prev, ldot_prev), (l_ref, ldot_ref),
+                                       dt, Pg, Ig, Dg)
+            l_prev, ldot_prev = l_ref, ldot_ref
             continue
-        # The linearly implicit step (module docstring). M, c and the matrix
-        # W = I + dt M^-1 J^T (D + dt P) J of the implicit solve are refreshed every
-        # `update_every` steps (K_step = W^-1 M^-1); J, the forces and the contact every step.
+        # The linearly implicit step (module docstring), the PID evaluated at the end of the
+        # step: f = P (l_r(t+dt) - l - dt J V') + D (l_r'(t+dt) - J V') + I sigma. M, c and
+        # W = I + dt M^-1 J^T (D + dt P) J are refreshed every `update_every` steps
+        # (K_step = W^-1 M^-1); J, the forces and the contact every step.
         JT = np.swapaxes(J, 1, 2)
         if n % update_every == 0:
             if not (np.all(np.isfinite(V)) and np.abs(V).max() < MAX_SPEED):
@@ -369,11 +377,16 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
             Minv = np.linalg.inv(mass_matrix(robot, p, R))
             c = bias_forces(robot, p, R, V)
             K_step = Minv if explicit else np.linalg.inv(eye6 + dt * (Minv @ JT @ ((Dg + dt * Pg) * J))) @ Minv
-        g = (JT @ (f if explicit else f - (dt * Pg) * ldot)[..., None])[..., 0]
+        if explicit:
+            f = f_now
+        else:
+            f = Pg * (l_ref - length) + Dg * (ldot_ref - ldot) + Ig * sigma - (dt * Pg) * ldot
+        g = (JT @ f[..., None])[..., 0]
         V = V + (K_step @ (dt * (g + w - c))[..., None])[..., 0]
-        sigma = sigma + dt * err
+        sigma = sigma + dt * (l_ref - length)
         p = p + dt * V[:, :3]
         R = _rotate(dt * V[:, 3:]) @ R
+        l_prev, ldot_prev = l_ref, ldot_ref
 
     rec = {"p": np.stack(rec_p, axis=1), "R": np.stack(rec_R, axis=1), "lengths": np.stack(rec_len, axis=1),
            "forces": np.stack(rec_f, axis=1), "force": np.array(rec_F).T, "gain": np.array(rec_G).T,
@@ -400,17 +413,19 @@ def _rotate(theta: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rk4_step(robot, batch, p, R, V, sigma, l_ref, ldot_ref, dt, Pg, Ig, Dg):
-    """One explicit RK4 step of the plant and the PID (continuous within the step, reference
-    held), with M and c of the robot model at every stage. R is integrated as a matrix
-    (R' = [w]x R) and re-orthonormalised after the step."""
+def _rk4_step(robot, batch, p, R, V, sigma, start, end, dt, Pg, Ig, Dg):
+    """One explicit RK4 step of the plant and the PID (continuous within the step: the reference
+    legs (lengths, rates) go linearly from `start` to `end`), with M and c of the robot model
+    at every stage. R is integrated as a matrix (R' = [w]x R) and re-orthonormalised after."""
     from .dynamics import forward_dynamics
 
     a_pts = robot.base_points
     b_pts_T = robot.platform_points.T
     side = batch.side
 
-    def deriv(p, R, V, sigma):
+    def deriv(p, R, V, sigma, frac):
+        l_ref = start[0] + frac * (end[0] - start[0])
+        ldot_ref = start[1] + frac * (end[1] - start[1])
         r = (R @ b_pts_T).transpose(0, 2, 1)
         legs = p[:, None, :] + r - a_pts
         length = np.linalg.norm(legs, axis=-1)
@@ -427,10 +442,10 @@ def _rk4_step(robot, batch, p, R, V, sigma, l_ref, ldot_ref, dt, Pg, Ig, Dg):
         Vd = forward_dynamics(robot, p, R, V, f, w)
         return V[:, :3], skew(V[:, 3:]) @ R, Vd, err
 
-    k1 = deriv(p, R, V, sigma)
-    k2 = deriv(p + 0.5 * dt * k1[0], R + 0.5 * dt * k1[1], V + 0.5 * dt * k1[2], sigma + 0.5 * dt * k1[3])
-    k3 = deriv(p + 0.5 * dt * k2[0], R + 0.5 * dt * k2[1], V + 0.5 * dt * k2[2], sigma + 0.5 * dt * k2[3])
-    k4 = deriv(p + dt * k3[0], R + dt * k3[1], V + dt * k3[2], sigma + dt * k3[3])
+    k1 = deriv(p, R, V, sigma, 0.0)
+    k2 = deriv(p + 0.5 * dt * k1[0], R + 0.5 * dt * k1[1], V + 0.5 * dt * k1[2], sigma + 0.5 * dt * k1[3], 0.5)
+    k3 = deriv(p + 0.5 * dt * k2[0], R + 0.5 * dt * k2[1], V + 0.5 * dt * k2[2], sigma + 0.5 * dt * k2[3], 0.5)
+    k4 = deriv(p + dt * k3[0], R + dt * k3[1], V + dt * k3[2], sigma + dt * k3[3], 1.0)
     out = [x + dt / 6.0 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip((p, R, V, sigma), k1, k2, k3, k4)]
     U, _, Vt = np.linalg.svd(out[1])
     out[1] = U @ Vt

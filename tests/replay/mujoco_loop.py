@@ -41,8 +41,8 @@ def mujoco_closed_loop(robot: Robot, settings: ControlSettings, scenario: Scenar
     mujoco.mj_forward(m, d)
     pid = settings.pid
     sigma = static / pid.i
-    loop = ForceLoop(settings, scenario.control == "fuzzy", dt)
     surf = scenario.surface
+    loop = ForceLoop(settings, scenario.control == "fuzzy", dt, surf.side * surf.z)
     s = surf.side
     force_ref = scenario.force_reference(ref.time)
     n_steps = len(ref.time)

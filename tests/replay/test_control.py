@@ -73,15 +73,15 @@ def test_rate_filter_tracks_a_ramp():
     assert rate == pytest.approx(slope, rel=1e-9)
 
 
-def _algebraic_loop(settings, fuzzy, k_e, z_e, z_r, force_ref, seconds=4.0, dt=2e-3, side=1.0):
+def _algebraic_loop(settings, fuzzy, k_e, z_e, z_r, force_ref, seconds=4.0, dt=2e-3, side=1.0, motion=None):
     """ForceLoop closed around an ideal position loop (the platform is where it is told):
-    F = k_e max(0, s (z_r + s d - z_e)). Returns the force history."""
-    loop = ForceLoop(settings, fuzzy, dt)
-    zeta_c = side * 0.0  # start: well out of contact
+    F = k_e max(0, s (z_r + s d - z_e)), z_r a ramp from 0 (or motion(t)). Returns the forces."""
+    loop = ForceLoop(settings, fuzzy, dt, side * z_e)
+    zeta_c = side * 0.0  # start: out of contact
     F = 0.0
     out = []
     for n in range(int(seconds / dt)):
-        zr = z_r * min(1.0, n * dt / 0.5)  # a ramp onto the surface
+        zr = z_r * min(1.0, n * dt / 0.5) if motion is None else motion(n * dt)
         zeta_r = side * zr
         d, _, _ = loop.step(F, zeta_c, force_ref, zeta_r, 0.0)
         zeta_c = zeta_r + d
@@ -105,6 +105,22 @@ def test_fuzzy_gain_removes_the_steady_state_error(settings, k_e, z_e):
     assert F[-1] == pytest.approx(5.0, abs=1e-3)
 
 
+def test_a_reference_that_only_reaches_the_surface_engages_and_lets_go(settings):
+    # A jaw closing onto its workspace limit and opening again: the reference touches the
+    # surface (z_e = 0) at t = 1 s and leaves; force tracking presses with F_ref meanwhile.
+    def closing(t):  # closes in 1 s, stays closed 1 s, opens in 1 s
+        return -0.012 * max(0.0, 1.0 - t) if t < 2.0 else -0.012 * min(1.0, t - 2.0)
+
+    dt = 2e-3
+    F = _algebraic_loop(settings, True, 1000.0, z_e=0.0, z_r=None, force_ref=5.0, seconds=4.0, dt=dt, motion=closing)
+    t = np.arange(F.size) * dt
+    assert np.all(np.abs(F[(t > 1.8) & (t < 2.0)] - 5.0) < 0.1)  # pressing with F_ref
+    assert not F[t > 2.5].any()  # opened: let go
+    pure = _algebraic_loop(settings, False, 1000.0, z_e=0.0, z_r=None, force_ref=5.0, seconds=4.0, dt=dt,
+                           motion=closing)
+    assert not pure.any()  # pure impedance never makes contact with a reference that only touches
+
+
 def test_force_guard_holds_an_ideal_loop_below_the_maximum(settings):
     # Pure impedance told 60 mm into a stiff surface would make 3000*600/3600*0.058 = 29 N.
     F = _algebraic_loop(settings, False, 3000.0, z_e=0.002, z_r=0.060, force_ref=10.0)
@@ -118,14 +134,18 @@ def test_force_guard_depth():
     assert force_guard_depth(0.0, 0.01, 13.5, 2e-4) == math.inf
 
 
-def test_gain_integrates_only_in_contact(settings):
-    loop = ForceLoop(settings, True, 2e-3)
-    for _ in range(100):
-        loop.step(0.0, -0.01, 10.0, -0.01, 0.0)
+def test_gain_integrates_only_when_engaged(settings):
+    loop = ForceLoop(settings, True, 2e-3, zeta_surface=0.0)
+    far = -settings.force_control.engage_distance - 0.001
+    for _ in range(100):  # reference far from the surface: nothing
+        loop.step(0.0, far, 10.0, far, 0.0)
     assert loop.gain == 0.0 and loop.delta == 0.0
-    loop.step(1.0, 0.0001, 10.0, 0.0, 0.0)
-    assert loop.gain > 0.0
-    pure = ForceLoop(settings, False, 2e-3)
+    loop.step(0.0, -0.001, 10.0, -0.001, 0.0)  # within reach, not touching: the guarded approach
+    assert loop.gain == pytest.approx(2e-3 * settings.impedance.stiffness * settings.force_control.approach_speed / 10)
+    g = loop.gain
+    loop.step(1.0, 0.001, 10.0, 0.0, 0.0)  # in contact, far below F_ref: the fuzzy block pushes
+    assert loop.gain > g
+    pure = ForceLoop(settings, False, 2e-3, zeta_surface=0.0)
     for _ in range(100):
         pure.step(2.0, 0.002, 10.0, 0.0, 0.0)
     assert pure.gain == 0.0 and pure.delta < 0.0  # yields to the force
