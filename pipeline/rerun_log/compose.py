@@ -20,6 +20,7 @@ import rerun as rr
 import rerun.chunk as rrc
 from scipy.spatial.transform import Rotation
 
+from ..errors import InputError
 from . import blueprint as bp
 from .capture import entity
 from .recording import recording
@@ -72,45 +73,30 @@ def copy_recording(rec: rr.RecordingStream, source: str | os.PathLike, root: str
     return CopiedSession(label, root, cameras, eye)
 
 
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+
+
+def _pose(table: pd.DataFrame, prefix: str) -> np.ndarray:
+    """(N, 6) pose in m and rad from replay.parquet's <prefix>x_mm ... <prefix>rz_deg columns."""
+    mm = table[[f"{prefix}{a}_mm" for a in AXES[:3]]].to_numpy(float) * 1e-3
+    deg = table[[f"{prefix}{a}_deg" for a in AXES[3:]]].to_numpy(float)
+    return np.hstack([mm, np.radians(deg)])
+
+
 def robot_run_from_table(table: pd.DataFrame, contact_z: float | None = None,
-                         contact_point: np.ndarray | None = None) -> RobotRun:
-    """A RobotRun from replay.parquet's columns (DESIGN.md): time_s, the actual, reference and
-    modified-reference platform poses, leg lengths and forces, force_n, force_ref_n."""
-    def cols(*names):
-        missing = [n for n in names if n not in table.columns]
-        if missing:
-            raise KeyError(f"replay table lacks columns {missing}")
-        return table[list(names)].to_numpy(dtype=float)
-
-    pose = _pose_columns(table, "")
-    ref = _pose_columns(table, "ref")
-    mod = _pose_columns(table, "mod")
-    leg_lengths = cols(*[c for c in table.columns if c.startswith("leg_length")][:6])
-    leg_forces = cols(*[c for c in table.columns if c.startswith("leg_force")][:6])
-    scale_len = 1e-3 if any(c.endswith("_mm") for c in table.columns if c.startswith("leg_length")) else 1.0
+                         contact_point: np.ndarray | None = None, source: str = "replay.parquet") -> RobotRun:
+    """A RobotRun from replay.parquet (pipeline.replay_run.replay_table's columns: time_s; x_mm ...
+    rz_deg, ref_*, mod_*; leg_length_<i>_mm, leg_force_<i>_n; force_n, force_ref_n; gain)."""
+    try:
+        pose, ref, mod = _pose(table, ""), _pose(table, "ref_"), _pose(table, "mod_")
+        lengths = table[[f"leg_length_{i}_mm" for i in range(1, 7)]].to_numpy(float) * 1e-3
+        forces = table[[f"leg_force_{i}_n" for i in range(1, 7)]].to_numpy(float)
+        force, force_ref = table["force_n"].to_numpy(float), table["force_ref_n"].to_numpy(float)
+    except KeyError as exc:
+        raise InputError(f"{source}: missing column {exc}") from None
     gain = table["gain"].to_numpy(float) if "gain" in table.columns else None
-    return RobotRun(table["time_s"].to_numpy(float), pose, ref[:, 2], mod[:, 2], leg_lengths * scale_len,
-                    leg_forces, table["force_n"].to_numpy(float), table["force_ref_n"].to_numpy(float),
+    return RobotRun(table["time_s"].to_numpy(float), pose, ref[:, 2], mod[:, 2], lengths, forces, force, force_ref,
                     contact_z, contact_point, gain)
-
-
-def _pose_columns(table: pd.DataFrame, kind: str) -> np.ndarray:
-    """(N, 6) SI pose from columns named like x_m / ref_x_m / x_mm / rx_rad / rx_deg (any of these)."""
-    out = np.empty((len(table), 6))
-    for k, axis in enumerate(("x", "y", "z", "rx", "ry", "rz")):
-        names = [f"{kind}_{axis}" if kind else axis, f"{axis}_{kind}" if kind else axis]
-        found = None
-        for base in names:
-            for unit, scale in (("_m", 1.0), ("_mm", 1e-3), ("_rad", 1.0), ("_deg", np.pi / 180)):
-                if base + unit in table.columns:
-                    found = table[base + unit].to_numpy(float) * scale
-                    break
-            if found is not None:
-                break
-        if found is None:
-            raise KeyError(f"replay table has no {kind or 'actual'} {axis} column")
-        out[:, k] = found
-    return out
 
 
 def write_demo_recording(path: str | os.PathLike, sessions: Sequence[tuple[str, Path]], run: RobotRun | None,
