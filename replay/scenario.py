@@ -64,7 +64,8 @@ class ReferenceMotion:
 class Scenario:
     """A scenario file, validated; SI units.
 
-    control: "fuzzy" or "impedance"; duration: s; force_ref: N (a step at force_step_time, s);
+    control: "fuzzy" or "impedance"; duration: s (None: set by the trajectory replayed);
+    force_ref: N (a step at force_step_time, s);
     surface: the contact surface, or None to take it from a trajectory's workspace;
     reference: the platform motion; transient, final_window: s, for the metrics;
     time_step: s or None (the controller file's); control_file, robot_file: None for the defaults.
@@ -74,7 +75,7 @@ class Scenario:
     source: str
     description: str
     control: str
-    duration: float
+    duration: float | None
     force_ref: float
     force_step_time: float
     surface: Surface | None
@@ -110,7 +111,9 @@ def load_scenario(path: str | Path) -> Scenario:
     name = doc.string("name", path.stem)
     description = doc.string("description", "")
     control = doc.string("control", choices=CONTROL_MODES)
-    duration = doc.number("duration_s", low=0.0, low_open=True)
+    # Without a [reference] motion the scenario is for replaying a trajectory, which sets the duration.
+    duration = (doc.number("duration_s", low=0.0, low_open=True)
+                if doc.has("duration_s") or doc.has("reference") else doc.raw("duration_s", None))
     time_step = doc.number("time_step_s", None, low=0.0, low_open=True) if doc.has("time_step_s") else None
     here = path.resolve().parent
 
@@ -155,9 +158,9 @@ def load_scenario(path: str | Path) -> Scenario:
     final_window = met.number("final_window_s", low=0.0, low_open=True)
     doc.finish()
 
-    if final_window > duration:
+    if duration is not None and final_window > duration:
         raise met.fail("final_window_s", f"is longer than the run ({duration:g} s)")
-    if step_time >= duration:
+    if duration is not None and step_time >= duration:
         raise force.fail("step_time_s", f"is not before the end of the run ({duration:g} s)")
     if reference is not None and surface is not None:
         if surface.side * (reference.start_z - surface.z) > 0:

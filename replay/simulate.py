@@ -95,6 +95,8 @@ class RunResult:
     stroke_limited: bool
     force_limited_s: float
     stroke_limited_s: float
+    force_limited_steps: np.ndarray  # (S,) bool: the force guard held the reference at this step
+    stroke_limited_steps: np.ndarray  # (S,) bool: a reference stroke was clamped
     metrics: dict = field(default_factory=dict)
 
 
@@ -135,12 +137,16 @@ def trajectory_reference(robot: Robot, time_s: np.ndarray, pose: np.ndarray, dt:
         raise InputError(f"{source}: {bad.size} samples contain NaN or inf (first at row {bad[0]})")
     if np.any(np.diff(time_s) <= 0):
         raise InputError(f"{source}: time_s must be strictly increasing")
+    rows = pose.copy()
+    rows[:, :3] += robot.home_position
+    p_rows, R_rows = pose_to_matrix(rows)
+    require_within_limits(robot, p_rows, R_rows, f"{source} (samples are its rows)")
     t = time_s[0] + np.arange(int(np.floor((time_s[-1] - time_s[0]) / dt + 1e-9)) + 1) * dt
     spline = CubicSpline(time_s, pose, axis=0)
     sampled = spline(t)
     sampled[:, :3] += robot.home_position
     p, R = pose_to_matrix(sampled)
-    require_within_limits(robot, p, R, source)
+    require_within_limits(robot, p, R, f"{source} (between its rows, resampled every {dt:g} s)")
     twist, _ = pose_rates_to_twist(sampled, spline(t, 1))
     return Reference(t - t[0], sampled, twist)
 
@@ -243,7 +249,8 @@ def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list
             gain=rec["gain"][b], offset=rec["offset"][b],
             force_limited=m["force_limited"], stroke_limited=m["stroke_limited"],
             force_limited_s=float(rec["force_limited"][b].sum() * dt),
-            stroke_limited_s=float(rec["stroke_limited"][b].sum() * dt), metrics=m))
+            stroke_limited_s=float(rec["stroke_limited"][b].sum() * dt),
+            force_limited_steps=rec["force_limited"][b], stroke_limited_steps=rec["stroke_limited"][b], metrics=m))
     return out
 
 
