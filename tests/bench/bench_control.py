@@ -1,0 +1,87 @@
+"""Benchmarks of the force control: the fuzzy block beside scikit-fuzzy, and the closed loop's
+real-time factor beside a MuJoCo plant stepped from Python with the same PID and controller.
+
+`make bench` (tests/bench/run.py) prints these rows; each peer is measured in the same run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from replay.control import load_control
+from replay.fuzzy import evaluate, evaluate_batch
+from replay.robot import load_robot
+from replay.scenario import load_scenario
+from replay.simulate import simulate
+from pipeline.paths import DATA_DIR
+from tests.bench.common import Row, rate_row
+
+
+def _inputs(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-1.2, 1.2, n), rng.uniform(-1.2, 1.2, n)
+
+
+def bench(repeats: int) -> list[Row]:
+    from tests.replay.mujoco_loop import mujoco_closed_loop
+    from tests.replay.test_fuzzy import skfuzzy_simulation
+
+    settings = load_control()
+    system = settings.fuzzy
+    rows = []
+
+    # --- the fuzzy block -------------------------------------------------------------------------
+    e1, r1 = _inputs(20000)
+    e_sk, r_sk = _inputs(20, seed=2)
+    sim = skfuzzy_simulation(system)
+    out_name, e_name, r_name = system.gain.name, system.error.name, system.rate.name
+
+    def ours_one():
+        for a, b in zip(e1.tolist(), r1.tolist()):
+            evaluate(system, a, b)
+
+    def skfuzzy_one():
+        for a, b in zip(e_sk, r_sk):
+            sim.input[e_name] = a
+            sim.input[r_name] = b
+            sim.compute()
+            sim.output[out_name]
+
+    rows.append(rate_row("fuzzy block, one evaluation at a time", ours_one, e1.size, "eval/s", repeats,
+                         peer_fn=skfuzzy_one, peer_count=e_sk.size, peer_name="skfuzzy compute()",
+                         note="Mamdani max-min, 7x7 rules, centroid on a 301-point output universe; target >= 1000x"))
+
+    eb, rb = _inputs(100000, seed=3)
+    eb_sk, rb_sk = _inputs(500, seed=4)
+    sim_arr = skfuzzy_simulation(system)
+
+    def skfuzzy_array():
+        sim_arr.input[e_name] = eb_sk
+        sim_arr.input[r_name] = rb_sk
+        sim_arr.compute()
+
+    batched = rate_row("fuzzy block, batched (100k inputs)", lambda: evaluate_batch(system, eb, rb), eb.size, "eval/s",
+                       repeats, peer_fn=skfuzzy_array, peer_count=eb_sk.size, peer_name="skfuzzy array input")
+    batched.note = (f"{batched.ours / rows[0].peer:.3g}x skfuzzy one at a time" if rows[0].peer else "")
+    rows.append(batched)
+
+    # --- the closed loop -----------------------------------------------------------------------------
+    robot = load_robot()
+    scenario = load_scenario(DATA_DIR / "scenarios" / "fuzzy-10N.toml")
+    peer_scenario = dataclasses.replace(scenario, duration=1.0, final_window=0.1)  # MuJoCo: 1 s of it
+
+    rows.append(rate_row(
+        f"closed loop, fuzzy 10 N scenario ({scenario.duration:g} s, step {settings.time_step * 1e3:g} ms)",
+        lambda: simulate(robot, settings, scenario), scenario.duration, "sim s / wall s", repeats,
+        peer_fn=lambda: mujoco_closed_loop(robot, settings, peer_scenario, dt=5e-4), peer_count=peer_scenario.duration,
+        peer_name="MuJoCo 0.5 ms, PID in Python",
+        note="real-time factor; target >= 20. Peer: A's closed-chain MuJoCo model, RK4, same controller"))
+
+    variants = [scenario, scenario.with_surface(stiffness=700.0), scenario.with_surface(stiffness=1300.0),
+                scenario.with_surface(z=0.1014), scenario.with_surface(z=0.1026)]
+    rows.append(rate_row("closed loop, 5 runs batched (per run)", lambda: simulate(robot, settings, variants),
+                         scenario.duration * len(variants), "sim s / wall s", repeats,
+                         note="the +-30 % k_ez / z_e variants in one vectorised loop"))
+    return rows
