@@ -160,7 +160,7 @@ def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, c
     """
     paths = [Path(p) for p in paths]
     n_frames, rate_hz = _check_videos(paths, rig)
-    tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate)
+    tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate, rate_hz)
     times = np.empty(n_frames)
     import cv2
 

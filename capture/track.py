@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .bodies import closest_on_ray, constraint_count, fit_points_and_rays, rigid_fit
 from .camera import Rig
 from .identify import (candidate_points, epipolar_distances, fundamental_matrix, match_shape,
                        normalized_projections, pinhole_projections, project_pinhole)
@@ -48,7 +49,8 @@ class TrackConfig:
     outlier_floor_px: float
     shape_tol_mm: float
     single_view_tol_mm: float
-    rescue_base_mm: float
+    innovation_floor_mm: float
+    max_acceleration_m_s2: float
     rescue_growth_mm: float
     rescue_radius_mm: float
     max_step_mm: float
@@ -90,48 +92,6 @@ class _State:
                       self.trusted.copy())
 
 
-def rigid_fit(reference: np.ndarray, measured: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted rigid fit R, t with measured ~ R reference + t; reference, measured (n, 3), weights (n,) > 0."""
-    w = weights / weights.sum()
-    ca, cb = w @ reference, w @ measured
-    cov = ((measured - cb) * w[:, None]).T @ (reference - ca)
-    u, _, vt = np.linalg.svd(cov)
-    d = np.sign(np.linalg.det(u @ vt)) or 1.0
-    R = u @ np.diag([1.0, 1.0, d]) @ vt
-    return R, cb - R @ ca
-
-
-def ray_meets_circle(centre: np.ndarray, direction: np.ndarray, axis: np.ndarray, point: np.ndarray,
-                     max_swing: float) -> tuple[np.ndarray, float]:
-    """Where a ray comes closest to the circle `point` sweeps about an axis.
-
-    The ray is centre + s direction; `axis` (2, 3) two points on the axis; `point` (3,)
-    swings by up to +-max_swing rad. Returns (the ray's point nearest the circle, that
-    distance in m); of two near meetings, the one needing the smaller swing.
-    """
-    a = axis[1] - axis[0]
-    a = a / np.linalg.norm(a)
-    o = axis[0] + ((point - axis[0]) @ a) * a
-    u = point - o
-    v = np.cross(a, u)
-    theta = np.linspace(-max_swing, max_swing, 181)
-    circle = o + np.cos(theta)[:, None] * u + np.sin(theta)[:, None] * v  # (S, 3)
-    d = direction / np.linalg.norm(direction)
-    rel = circle - centre
-    along = np.maximum(rel @ d, 0.0)
-    miss = np.linalg.norm(rel - along[:, None] * d, axis=1)
-    # the smallest swing among the near-best meetings (a ray can cut the circle twice)
-    near = miss <= miss.min() + 1e-4
-    k = int(np.flatnonzero(near)[np.argmin(np.abs(theta[near]))])
-    return centre + along[k] * d, float(miss[k])
-
-
-def closest_on_ray(centre: np.ndarray, direction: np.ndarray, point: np.ndarray) -> np.ndarray:
-    """The point of the ray centre + s direction (s >= 0) closest to `point`, (3,)."""
-    d = direction / np.linalg.norm(direction)
-    return centre + max(float((point - centre) @ d), 0.0) * d
-
-
 class MarkerTracker:
     """Labels the detections of a rig's cameras with the marker set's names, frame by frame.
 
@@ -141,10 +101,12 @@ class MarkerTracker:
     """
 
     def __init__(self, rig: Rig, marker_set: MarkerSet, config: TrackConfig,
-                 triangulate_config: TriangulateConfig):
+                 triangulate_config: TriangulateConfig, rate_hz: float):
         self.rig = rig
         self.marker_set = marker_set
         self.config = config
+        # how far a marker may land from its constant-velocity prediction in one frame
+        self._innovation = max(config.innovation_floor_mm * 1e-3, config.max_acceleration_m_s2 / rate_hz ** 2)
         # tracking only needs each marker's point to check labels and predict: one linear
         # pass (the final, batched triangulation reweights)
         self.tri_config = TriangulateConfig(config.max_reprojection_px, 0)
@@ -186,9 +148,9 @@ class MarkerTracker:
         """Where each camera's next frame can hold detections the tracker will use:
         (x0, y0, x1, y1) around the projections of the markers' predicted positions,
         `margin_px` wider; None (the whole image) before identification or while a body
-        is lost (it is looked for anywhere)."""
+        is lost (it is looked for anywhere, see `_reacquire`)."""
         state = self._state
-        if state is None or (state.lost > 0).any():
+        if state is None or (state.lost >= self.config.reacquire_after_frames).any():
             return [None] * len(self.rig)
         predicted = state.position + state.velocity
         regions: list[tuple[int, int, int, int] | None] = []
@@ -305,6 +267,11 @@ class MarkerTracker:
         tri = triangulate(self.rig, pixels, self.tri_config, normalized=normalised, geometry=self._geometry,
                           pinhole_errors=True)
         full = tri.n_views >= 2
+        # a marker whose position was known cannot land further from its prediction than the
+        # face can accelerate: such a point pairs a reflection on its epipolar line
+        with np.errstate(invalid="ignore"):
+            jump = np.linalg.norm(tri.points - predicted, axis=1)
+        full &= ~((state.age == 0) & state.trusted & (jump > self._innovation))
         full &= self._shape_consistent(tri.points, full, predicted)
         labels = np.where((tri.used & full[None])[..., None], pixels, np.nan)
         measured = np.where(full[:, None], tri.points, np.nan)
@@ -328,7 +295,7 @@ class MarkerTracker:
             for c, m in zip(*np.nonzero(np.isfinite(labels[..., 0]))):
                 taken[c].add(int(chosen[c, m]))
         for m in lonely:
-            radius = min(cfg.rescue_base_mm + cfg.rescue_growth_mm * state.age[m], cfg.rescue_radius_mm) * 1e-3
+            radius = min(self._innovation + cfg.rescue_growth_mm * 1e-3 * state.age[m], cfg.rescue_radius_mm * 1e-3)
             found = self._rescue(views, int(single[m]), int(chosen[single[m], m]), predicted[m], taken, radius)
             if found is None:
                 continue
@@ -412,12 +379,13 @@ class MarkerTracker:
                  weight: np.ndarray, rays: list) -> np.ndarray:
         """New positions and velocities; returns (M,) the single views found to be wrong.
 
-        Markers reconstructed from two or more views are measured (weight 1); the others
-        follow their rigid body, fitted to the measured markers (single-view ones,
-        weight 0.3, count less): a single-view marker is put where its ray passes
-        closest to the body's prediction, an unseen one at the body's prediction.
-        A single view whose ray misses the body's prediction by more than
-        `single_view_tol_mm` saw something else and is rejected. Velocities come from two
+        Markers reconstructed from two or more views are measured; the others follow
+        their rigid body, whose pose is fitted to the reconstructed markers (points) and
+        the single views (rays) when they fix it (capture.bodies): a single-view marker
+        is put where its ray passes closest to the fitted body, an unseen one where the
+        body puts it. A single view whose ray the fitted body misses by more than
+        `single_view_tol_mm`, or that would swing the body by more than `max_swing_deg`,
+        saw something else and is rejected. Velocities come from two
         consecutive trusted positions (measured or body-fitted); otherwise they decay.
         """
         assert self._shape is not None
@@ -427,45 +395,48 @@ class MarkerTracker:
         rejected = np.zeros(len(new), dtype=bool)
         for b, idx in enumerate(self._bodies):
             strong = weight[idx] >= 1
-            if strong.sum() >= 2 and not strong.all():
-                # the body from its reconstructed markers; the others' predictions, lightly
-                # weighted, fix the rotation that two markers leave free
-                prior = np.where(strong[:, None], new[idx], predicted[idx])
-                R, t = rigid_fit(self._shape[idx], prior, np.where(strong, 1.0, 0.02))
-                body = self._shape[idx] @ R.T + t
-                axis = new[idx[strong]][:2] if strong.sum() == 2 else None
-                for k in np.flatnonzero(~strong):
-                    m = idx[k]
-                    if rays[m] is None:
-                        continue
-                    if axis is None:
-                        on_ray = closest_on_ray(*rays[m], body[k])
-                        miss = np.linalg.norm(on_ray - body[k])
-                    else:
-                        # two markers fix the body up to a rotation about their axis: the
-                        # marker lies on a circle, which its ray must meet
-                        on_ray, miss = ray_meets_circle(*rays[m], axis, body[k], self._max_swing)
-                    if miss > tol:
-                        rejected[m] = True  # the single view saw something else
-                        rays[m] = None
-                        weight[m] = 0.0
-                    else:
-                        new[m] = on_ray
-                single = weight[idx] > 0
-                if single.sum() >= 3:
-                    R, t = rigid_fit(self._shape[idx], np.where(single[:, None], new[idx], predicted[idx]),
-                                     np.where(single, weight[idx], 0.02))
-                    body = self._shape[idx] @ R.T + t
-                # the pose is known if three markers (two of them reconstructed) constrain it;
-                # otherwise the rotation about the two reconstructed markers is extrapolated
-                determined = single.sum() >= 3
-                for k in np.flatnonzero(~strong):
-                    m = idx[k]
-                    if rays[m] is None:
-                        new[m] = body[k]
-                    trusted[m] = determined
-            # fewer than two reconstructed markers leave the body's pose unknown
-            state.lost[b] = state.lost[b] + 1 if strong.sum() < 2 else 0
+            if strong.all():
+                state.lost[b] = 0
+                continue
+            shape = self._shape[idx]
+            # the pose from the reconstructed markers, the others' predictions lightly weighted
+            prior = np.where(strong[:, None], new[idx], predicted[idx])
+            R, t = rigid_fit(shape, prior, np.where(strong, 1.0, 0.02))
+            single = np.array([rays[m] is not None for m in idx])
+            determined = False
+            if strong.any() and constraint_count(strong.sum(), single.sum()) >= 6 and single.any():
+                centres = np.array([rays[m][0] if rays[m] is not None else np.zeros(3) for m in idx])
+                directions = np.array([rays[m][1] if rays[m] is not None else np.zeros(3) for m in idx])
+                for _ in range(2):
+                    R1, t1, miss = fit_points_and_rays(shape, R, t, prior, np.where(strong, 1.0, 0.0004),
+                                                       centres, directions, single.astype(float))
+                    swing = np.arccos(np.clip((np.trace(R1 @ R.T) - 1) / 2, -1, 1))
+                    wrong = single & (miss > tol)
+                    if swing > self._max_swing:
+                        wrong = single.copy()
+                    if not wrong.any():
+                        R, t = R1, t1
+                        determined = True
+                        break
+                    # a single view at odds with the body saw something else: drop the worst
+                    k = int(np.argmax(np.where(wrong, miss, -1.0))) if swing <= self._max_swing else None
+                    drop = [k] if k is not None else list(np.flatnonzero(single))
+                    for k in drop:
+                        rejected[idx[k]] = True
+                        rays[idx[k]] = None
+                        weight[idx[k]] = 0.0
+                        single[k] = False
+                    if constraint_count(strong.sum(), single.sum()) < 6 or not single.any():
+                        break
+            determined |= strong.sum() >= 3
+            body = shape @ R.T + t
+            for k in np.flatnonzero(~strong):
+                m = idx[k]
+                new[m] = closest_on_ray(*rays[m], body[k]) if rays[m] is not None else body[k]
+                trusted[m] = determined
+            # with fewer than two reconstructed markers and no rays to fix it, the body's
+            # pose is unknown: after a while it is looked for anew
+            state.lost[b] = 0 if determined or strong.sum() >= 2 else state.lost[b] + 1
         step = new - state.position
         # a jump no face makes in one frame is a wrong label recovered from, not a velocity
         both = trusted & state.trusted & (np.linalg.norm(step, axis=1) < self.config.max_step_mm * 1e-3)

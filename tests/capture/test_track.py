@@ -29,8 +29,8 @@ def marker_set(data_dir):
     return load_marker_set(data_dir / "markers.toml")
 
 
-def run_tracker(rig, marker_set, config, centres):
-    tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate)
+def run_tracker(rig, marker_set, config, centres, rate_hz):
+    tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate, rate_hz)
     for frame in centres:
         tracker.update(frame)
     return tracker
@@ -72,7 +72,7 @@ def test_labels_through_occlusions_and_reflections(config, marker_set, n_cams, r
     obs = observe(rig, truth, occlusion_rate=occlusion, spurious_per_frame=spurious,
                   near_spurious_rate=near, rest_frames=5, seed=seed)
     assert (obs.visible.sum(axis=1) < 2).any()  # the case does hide markers from all but one view
-    tracker = run_tracker(rig, marker_set, config, obs.centres)
+    tracker = run_tracker(rig, marker_set, config, obs.centres, rate)
     labelled = tracker.labelled_pixels()
     assert labelled.shape == (n_frames, n_cams, len(marker_set), 2)
     correct, rms, wrong_2d = score(rig, config, truth, obs.visible, labelled)
@@ -92,7 +92,7 @@ def test_frames_before_identification_are_tracked_backwards(config, marker_set):
             keep = obs.truth[f][c] != marker_set.names.index("chin")
             obs.centres[f][c] = obs.centres[f][c][keep]
             obs.visible[f, c, marker_set.names.index("chin")] = False
-    tracker = run_tracker(rig, marker_set, config, obs.centres)
+    tracker = run_tracker(rig, marker_set, config, obs.centres, 60)
     labelled = tracker.labelled_pixels()
     correct, rms, wrong_2d = score(rig, config, truth, obs.visible, labelled)
     assert correct == 1.0 and wrong_2d == 0.0
@@ -107,7 +107,7 @@ def test_no_identification_without_the_marker_set(config, marker_set):
     # six points that are not the marker set's shape (a random cloud the same size)
     cloud = rng.uniform(-0.06, 0.06, (50, 6, 3))
     obs = observe(rig, cloud, occlusion_rate=0.0, spurious_per_frame=0.0, seed=9)
-    tracker = run_tracker(rig, marker_set, config, obs.centres)
+    tracker = run_tracker(rig, marker_set, config, obs.centres, 60)
     assert not tracker.identified
     assert np.isnan(tracker.labelled_pixels()).all()
 
@@ -129,7 +129,7 @@ def test_identification_finds_the_shape_among_ghosts_and_reflections(config, mar
     rig = make_rig(2, seed=11)
     truth = chewing_motion(marker_set.positions, marker_set.bodies, 1, 60, seed=11)
     obs = observe(rig, truth, occlusion_rate=0.0, spurious_per_frame=6.0, near_spurious_rate=0.5, seed=11)
-    tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate)
+    tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate, 60)
     views = tracker._views(obs.centres[0])
     cfg = config.track
     cands = candidate_points(rig, views.uv, views.xn, cfg.epipolar_px, cfg.merge_mm * 1e-3)
