@@ -169,7 +169,13 @@ def run(args) -> int:
                            "force_n the normal contact force the platform's sensor reads"}
     write_parquet(out / "replay.parquet", table, units, meta)
     write_json(out / "metrics.json", metrics)
-    # --- The Rerun recording (engineer F): write out / "replay.rrd" from `result` here. ---
+    # The Rerun recording (pipeline.rerun_log), written last: complete or absent.
+    from .rerun_log.recording import open_hint
+    from .rerun_log.robot import robot_run, write_replay_recording
+
+    rrd = write_replay_recording(out / "replay.rrd", robot_run(result, scenario.surface), robot.base_points,
+                                 robot.platform_points, scenario.name)
     print(format_metrics(metrics))
-    print(f"written: {out / 'replay.parquet'}, {out / 'metrics.json'}")
+    print(f"written: {out / 'replay.parquet'}, {out / 'metrics.json'}, {rrd}")
+    print(open_hint(rrd))
     return 0
