@@ -13,13 +13,15 @@ the integral term): with A = M^-1 J^T,
     (I + dt A (D + dt P) J) dV = dt (M^-1 (J^T f + w - c) - dt P A J V),   V += dV,
 
 then p += dt v, R = exp(dt w) R (semi-implicit Euler). It is stable for any dt the rest
-of the loop allows and first-order accurate. M and c are the robot model's own
-(replay.dynamics.mass_matrix, bias_forces); they change slowly with the pose and cost
-about 0.5 ms per evaluation from Python, so they are re-evaluated every
-`dynamics_update_steps` steps (J, the PID forces and the contact every step).
-tests/replay/test_simulate.py compares this with explicit RK4 at a fine step with M and c
-at every stage; the step in data/control.toml is the largest whose force trace stays
-within the tolerance stated there.
+of the loop allows and first-order accurate. The PID is evaluated at the end of the step
+against the reference for the end of the step (no one-step lag). M and c are the robot
+model's own (replay.dynamics.mass_matrix, bias_forces); they change slowly with the pose
+and cost about 0.3 ms per evaluation from Python, so they (and the implicit matrix W) are
+refreshed every `dynamics_update_steps` steps; J, the PID forces and the contact are
+evaluated every step. The step, 2 ms, is the largest whose force trace stays within 1 % of
+the reference force of explicit RK4 at 0.25 ms on the 10 N and the 5 N scenarios; the
+measurements behind that choice are in data/control.toml ([simulation]) and the test in
+tests/replay/test_simulate.py. Explicit stepping diverges at 2 ms, RK4 at 3 ms.
 
 Everything is vectorised over B independent runs sharing the robot, the controller,
 the time step and the duration (variants of one scenario run together for the price of
@@ -454,6 +456,8 @@ def _rk4_step(robot, batch, p, R, V, sigma, start, end, dt, Pg, Ig, Dg):
     k3 = deriv(p + 0.5 * dt * k2[0], R + 0.5 * dt * k2[1], V + 0.5 * dt * k2[2], sigma + 0.5 * dt * k2[3], 0.5)
     k4 = deriv(p + dt * k3[0], R + dt * k3[1], V + dt * k3[2], sigma + dt * k3[3], 1.0)
     out = [x + dt / 6.0 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip((p, R, V, sigma), k1, k2, k3, k4)]
+    if not (np.all(np.isfinite(out[2])) and np.abs(out[2]).max() < MAX_SPEED):
+        raise SimulationDiverged(f"the closed loop diverged (explicit RK4, step {dt:g} s)")
     U, _, Vt = np.linalg.svd(out[1])
     out[1] = U @ Vt
     return tuple(out)

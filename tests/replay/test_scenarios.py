@@ -33,6 +33,12 @@ def test_the_papers_scenarios(data_dir):
     assert sine.reference.sine_amplitude > 0 and sine.reference.sine_frequency > 0
 
 
+def test_the_trajectory_replay_scenario(data_dir):
+    s = load_scenario(data_dir / "scenarios" / "chewing-replay.toml")
+    assert s.reference is None and s.duration is None and s.surface is None  # all from the trajectory
+    assert s.control == "fuzzy" and s.surface_side == 1 and s.surface_stiffness == 1000.0
+
+
 def test_reference_motion_is_smooth_and_its_rate_is_its_derivative():
     ref = ReferenceMotion(start_z=0.1, target_z=0.09, ramp=0.5, sine_amplitude=0.002, sine_frequency=0.5)
     t = np.linspace(0, 3, 30001)
