@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .contact import Surface
 from .control import ControlSettings, ForceLoop
 from .dynamics import bias_forces, inverse_dynamics, mass_matrix
 from .errors import InputError
@@ -79,7 +78,8 @@ class RunResult:
     force_ref (S,) N; gain (S,) the filter gain G; offset (S,) m the filter output d.
     force_limited / stroke_limited: the safety layer held the force / clamped a stroke;
     force_limited_s, stroke_limited_s: for how long (s). metrics: force_metrics plus
-    sim_seconds, wall_seconds, time_step_s, the limits and the extreme leg lengths.
+    sim_seconds, wall_seconds (of the whole batch when runs share one loop), time_step_s,
+    the limits and the extreme leg lengths.
     """
 
     scenario: str
