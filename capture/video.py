@@ -39,7 +39,7 @@ os.environ.setdefault("SVT_LOG", "1")
 
 #: Encoder settings per codec name: (PyAV encoder, options). See the module docstring.
 CODECS = {
-    "av1": ("libsvtav1", {"preset": "10", "crf": "20"}),
+    "av1": ("libsvtav1", {"preset": "11", "crf": "20"}),
     "h264": ("libx264", {"preset": "veryfast", "crf": "18"}),
 }
 #: A keyframe at least this often (s), so a viewer can seek without decoding from the start.

@@ -1,0 +1,274 @@
+"""What real cameras record: marker frames and calibration-board frames, as grey uint8 images.
+
+Per frame the expensive full-frame work is three OpenCV passes (shift the face layer,
+add it to the room, add sensor noise with saturation); everything that moves is drawn
+in a small patch: markers and reflections as anti-aliased discs and ellipses,
+averaged over sub-exposure samples (motion blur), with shot noise. The board is drawn
+by tracing each pixel's ray (through the lens distortion) to the board plane, only
+within the board's bounding box.
+
+Geometry is exact to the camera model in capture.camera: a marker's image is the
+disc its sphere subtends (radius tan(asin(r / distance)) in normalised coordinates),
+mapped into pixels through the local Jacobian of the distortion and the intrinsics;
+the board's squares are box-filtered over each pixel's footprint, so corners have no
+aliasing bias. Pixel convention: pixel (row i, column j) has its centre at (x, y) = (j, i).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..calibration import Board
+from ..camera import Camera
+
+
+@dataclass(frozen=True)
+class Look:
+    """How the pictures look (grey levels 0-255; data/synth_defaults.toml, [render]).
+
+    read_noise_dn: sensor noise sigma; shot_noise: signal variance per grey level (noise
+    grows with brightness); vignetting: relative gain lost at the image corners;
+    gradient: gain difference from the left edge to the right (uneven lighting);
+    room_dn, skin_dn: background and face brightness; marker_dn: a marker's brightness at
+    the working distance in the image centre; exposure_s, blur_samples: motion blur.
+    """
+
+    read_noise_dn: float = 1.8
+    shot_noise: float = 0.04
+    vignetting: float = 0.35
+    gradient: float = 0.25
+    room_dn: float = 26.0
+    skin_dn: float = 70.0
+    marker_dn: float = 240.0
+    board_white_dn: float = 190.0
+    board_black_dn: float = 22.0
+    occluder_dn: float = 14.0
+    exposure_s: float = 0.004
+    blur_samples: int = 5
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Look":
+        return cls(**{k: type(getattr(cls, k))(d[k]) for k in cls.__dataclass_fields__ if k in d})
+
+
+def gain_map(width: int, height: int, vignetting: float, gradient: float) -> np.ndarray:
+    """Illumination x lens gain over the image, (H, W) float32 near 1: radial fall-off and a left-right slope."""
+    x = (np.arange(width, dtype=np.float32) - (width - 1) / 2) / (width / 2)
+    y = (np.arange(height, dtype=np.float32) - (height - 1) / 2) / (width / 2)
+    r2 = x[None, :] ** 2 + y[:, None] ** 2
+    r2_corner = 1.0 + (height / width) ** 2
+    return (1 - vignetting * r2 / r2_corner) * (1 + gradient * x[None, :] / 2)
+
+
+class NoiseSource:
+    """Gaussian sensor noise frames: random windows into one long int16 buffer.
+
+    Drawing 0.9 M normal samples per 720p frame would cost more than the rest of the
+    frame; a window at a random offset of a buffer three frames long is as random
+    frame to frame (the offsets differ by arbitrary 2D shifts, far beyond any encoder's
+    motion search) and costs nothing.
+    """
+
+    def __init__(self, width: int, height: int, sigma: float, rng: np.random.Generator):
+        self.shape = (height, width)
+        self.size = width * height
+        self.buffer = np.rint(rng.standard_normal(3 * self.size, dtype=np.float32) * sigma).astype(np.int16)
+        self.rng = rng
+
+    def frame(self) -> np.ndarray:
+        offset = int(self.rng.integers(0, 2 * self.size))
+        return self.buffer[offset:offset + self.size].reshape(self.shape)
+
+
+def room_layer(width: int, height: int, look: Look, gain: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The dim room behind the subject, with a blotchy low-frequency texture, (H, W) uint8."""
+    blotches = cv2.resize(rng.uniform(0.6, 1.4, (9, 16)).astype(np.float32), (width, height),
+                          interpolation=cv2.INTER_CUBIC)
+    return np.clip(look.room_dn * blotches * gain, 0, 255).astype(np.uint8)
+
+
+def face_layer(camera: Camera, centre_w: np.ndarray, axes_R: np.ndarray, axes: np.ndarray, look: Look,
+               gain: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The skin of the face (an ellipsoid, shaded by the camera's ring light), (H, W) uint8, 0 off the face.
+
+    centre_w (3,) world; axes_R (3, 3) columns = the ellipsoid's axes in the world; axes (3,) semi-axes m.
+    """
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 120), np.linspace(0.05, np.pi - 0.05, 60))
+    unit = np.stack([np.sin(v) * np.cos(u), np.sin(v) * np.sin(u), np.cos(v)], axis=-1).reshape(-1, 3)
+    pts = centre_w + (unit * axes) @ axes_R.T
+    normals = (unit / axes) @ axes_R.T
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    to_cam = camera.center - pts
+    to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
+    facing = (normals * to_cam).sum(1) > 0
+    px = camera.project(pts[facing])
+    px = px[np.all(np.isfinite(px), axis=1)]
+    layer = np.zeros((camera.height, camera.width), np.float32)
+    if len(px) >= 3:
+        hull = cv2.convexHull(np.round(px * 4).astype(np.int32))
+        cv2.fillConvexPoly(layer, hull, 1.0, lineType=cv2.LINE_AA, shift=2)
+        layer = cv2.GaussianBlur(layer, (0, 0), 12)
+    texture = cv2.resize(rng.uniform(0.85, 1.15, (24, 40)).astype(np.float32), (camera.width, camera.height),
+                         interpolation=cv2.INTER_CUBIC)
+    return np.clip(look.skin_dn * layer * texture * gain, 0, 255).astype(np.uint8)
+
+
+def distortion_jacobian(camera: Camera, xn: np.ndarray, step: float = 1e-6) -> np.ndarray:
+    """d(pixel)/d(normalised coordinates), (..., 2, 2), by central differences of the camera model."""
+    cols = []
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = step
+        cols.append((camera.distort_normalized(xn + e) - camera.distort_normalized(xn - e)) / (2 * step))
+    D = np.stack(cols, axis=-1)
+    return camera.K[:2, :2] @ D
+
+
+def sphere_discs(camera: Camera, points: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Image of spheres: centres (..., 2) px, shape matrices (..., 2, 2), mean radii (...,) px.
+
+    points (..., 3) world, radii broadcastable (...,) m. Behind the camera: NaN.
+    """
+    pc = camera.to_camera(points)
+    dist = np.linalg.norm(pc, axis=-1)
+    xn = pc[..., :2] / pc[..., 2:3]
+    rho = np.tan(np.arcsin(np.clip(radii / dist, 0, 0.99)))
+    J = distortion_jacobian(camera, xn)
+    centre = camera.distort_normalized(xn) @ camera.K[:2, :2].T + camera.K[:2, 2]
+    radius_px = rho * np.sqrt(np.abs(np.linalg.det(J)))
+    shape = np.linalg.inv(J) / rho[..., None, None]
+    bad = pc[..., 2] <= 0
+    centre[bad] = np.nan
+    return centre, shape, radius_px
+
+
+def draw_discs(frame: np.ndarray, centres: np.ndarray, shapes: np.ndarray, radii_px: np.ndarray,
+               amplitudes: np.ndarray, look: Look, rng: np.random.Generator, flat: bool = False) -> None:
+    """Draw K (motion-blurred) discs into the uint8 frame in place, all in one batch.
+
+    centres (K, S, 2) px: each disc's centre at S sub-exposure samples (averaged: motion
+    blur); shapes (K, 2, 2) map pixel offsets to the unit disc; radii_px (K,) mean radius
+    (the edge is box-filtered over one pixel); amplitudes (K,) grey level. A disc covers
+    what is behind it (alpha compositing) and adds shot noise. `flat`: uniform brightness
+    (an occluder), else a retro-reflective sphere, a little brighter at its centre.
+    Patches overlapping each other are composited in no particular order.
+    """
+    if len(centres) == 0:
+        return
+    centres = np.asarray(centres, np.float32)
+    h, w = frame.shape
+    lo = centres.min(1) - radii_px[:, None] - 2
+    hi = centres.max(1) + radii_px[:, None] + 3
+    P = int(np.ceil((hi - lo).max()))
+    P = min(P, h, w)
+    origin = np.floor((lo + hi) / 2 - P / 2).astype(np.int64)
+    origin = np.clip(origin, 0, [w - P, h - P])
+    grid = np.arange(P, dtype=np.float32)
+    qx = (origin[:, 0, None] + grid)[:, None, None, :]        # (K, 1, 1, P)
+    qy = (origin[:, 1, None] + grid)[:, None, :, None]        # (K, 1, P, 1)
+    dx = qx - centres[:, :, 0, None, None]                   # (K, S, 1, P)
+    dy = qy - centres[:, :, 1, None, None]                   # (K, S, P, 1)
+    A = np.asarray(shapes, np.float32)[:, None, None, None]  # (K, 1, 1, 1, 2, 2)
+    u = A[..., 0, 0] * dx + A[..., 0, 1] * dy
+    v = A[..., 1, 0] * dx + A[..., 1, 1] * dy
+    n2 = u * u + v * v
+    r = np.asarray(radii_px, np.float32)[:, None, None, None]
+    alpha = np.clip(r * (1 - np.sqrt(n2)) + 0.5, 0, 1)
+    amp = np.asarray(amplitudes, np.float32)[:, None, None, None]
+    light = alpha * amp if flat else alpha * amp * (0.8 + 0.2 * np.sqrt(np.clip(1 - n2, 0, 1)))
+    alpha, light = alpha.mean(1), light.mean(1)                # (K, P, P)
+    rows = (origin[:, 1, None] + np.arange(P))[:, :, None]
+    cols = (origin[:, 0, None] + np.arange(P))[:, None, :]
+    patch = frame[rows, cols].astype(np.float32)
+    out = patch * (1 - alpha) + light
+    out += rng.standard_normal(out.shape, dtype=np.float32) * np.sqrt(look.shot_noise * light)
+    frame[rows, cols] = np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def ellipse_shape(radii_px, angle_rad) -> np.ndarray:
+    """(..., 2, 2) shape matrices of ellipses with semi-axes radii_px (..., 2) turned by angle_rad (...,)."""
+    radii = np.asarray(radii_px, float)
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    rot = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
+    return rot / radii[..., :, None]
+
+
+def compose(base: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """base (uint8) + sensor noise (int16), saturated to uint8, in one OpenCV pass."""
+    return cv2.add(base, noise, dtype=cv2.CV_8U)
+
+
+def shift_layer(layer: np.ndarray, shift_px: np.ndarray) -> np.ndarray:
+    """The layer moved by shift_px (2,) (x, y), bilinear, zero outside."""
+    M = np.array([[1, 0, shift_px[0]], [0, 1, shift_px[1]]], np.float32)
+    return cv2.warpAffine(layer, M, (layer.shape[1], layer.shape[0]), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+# --- the calibration board -------------------------------------------------------------------
+
+
+def pixel_rays(camera: Camera) -> np.ndarray:
+    """Undistorted normalised coordinates of every pixel centre, (H, W, 2) float32 (computed once per camera)."""
+    xs, ys = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+    px = np.stack([xs, ys], axis=-1).reshape(-1, 2)
+    return camera.undistort_pixels(px).reshape(camera.height, camera.width, 2).astype(np.float32)
+
+
+def _square_wave(u: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """Box-filtered +-1 square wave of period 2 (unit squares), +1 on [0, 1): footprint in the same units."""
+    k = np.floor(u)
+    f = u - k
+    d = np.minimum(f, 1 - f)
+    sign = 1 - 2 * (k - 2 * np.floor(k * 0.5))
+    return sign * np.minimum(1, 2 * d / footprint)
+
+
+def _inside(u: np.ndarray, lo: float, hi: float, footprint: np.ndarray) -> np.ndarray:
+    """Box-filtered indicator of lo <= u <= hi."""
+    return np.clip(np.minimum(u - lo, hi - u) / footprint + 0.5, 0, 1)
+
+
+def draw_board(frame: np.ndarray, camera: Camera, rays: np.ndarray, board: Board, R_cb: np.ndarray,
+               t_cb: np.ndarray, look: Look, gain: np.ndarray) -> bool:
+    """Draw the board at pose (R_cb, t_cb) (board -> camera) into the uint8 frame, before noise.
+
+    Each pixel's undistorted ray meets the board plane at board coordinates given by the
+    plane's homography; the squares are box-filtered over the pixel's footprint there
+    (the homography's derivative over 1 / f, the local scale of the distortion ignored:
+    a few % of the filter width, the same on both sides of an edge). Returns False when
+    the board is not in front of the camera with its printed face toward it.
+    """
+    if R_cb[:, 2] @ t_cb <= 0 or t_cb[2] <= 0:  # seen from behind, or behind the camera
+        return False
+    outline = board.outline @ R_cb.T + t_cb
+    if np.any(outline[:, 2] <= 0):
+        return False
+    pix = camera.distort_normalized(outline[:, :2] / outline[:, 2:3]) @ camera.K[:2, :2].T + camera.K[:2, 2]
+    x0, y0 = np.floor(pix.min(0)).astype(int) - 3
+    x1, y1 = np.ceil(pix.max(0)).astype(int) + 4
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, camera.width), min(y1, camera.height)
+    if x1 <= x0 or y1 <= y0:
+        return False
+    # normalised image point (x, y, 1) ~ [r1 r2 t] (u s, v s, 1): board units of one square
+    H = np.column_stack([R_cb[:, 0] * board.square_m, R_cb[:, 1] * board.square_m, t_cb])
+    Hi = np.linalg.inv(H).astype(np.float32)
+    rx, ry = rays[y0:y1, x0:x1, 0], rays[y0:y1, x0:x1, 1]
+    wz = Hi[2, 0] * rx + Hi[2, 1] * ry + Hi[2, 2]
+    u = (Hi[0, 0] * rx + Hi[0, 1] * ry + Hi[0, 2]) / wz
+    v = (Hi[1, 0] * rx + Hi[1, 1] * ry + Hi[1, 2]) / wz
+    pixel = np.float32(1 / camera.K[0, 0])
+    fu = (np.abs(Hi[0, 0] - u * Hi[2, 0]) + np.abs(Hi[0, 1] - u * Hi[2, 1])) * (pixel / np.abs(wz)) + 1e-6
+    fv = (np.abs(Hi[1, 0] - v * Hi[2, 0]) + np.abs(Hi[1, 1] - v * Hi[2, 1])) * (pixel / np.abs(wz)) + 1e-6
+    checker = _square_wave(u, fu) * _square_wave(v, fv)
+    m = board.margin_squares
+    squares = _inside(u, -1, board.columns, fu) * _inside(v, -1, board.rows, fv)
+    sheet = _inside(u, -1 - m, board.columns + m, fu) * _inside(v, -1 - m, board.rows + m, fv)
+    black = squares * (1 + checker) * 0.5
+    ink = (look.board_white_dn + (look.board_black_dn - look.board_white_dn) * black) * gain[y0:y1, x0:x1]
+    patch = frame[y0:y1, x0:x1].astype(np.float32)
+    frame[y0:y1, x0:x1] = np.clip(np.rint(patch + (ink - patch) * sheet), 0, 255).astype(np.uint8)
+    return True

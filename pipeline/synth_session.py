@@ -1,0 +1,190 @@
+"""`jawlab synth SUBJECT.toml --out SESSION`: render a synthetic session with its truth.
+
+The subject file overrides data/synth.toml (the virtual rig's defaults), table by
+table. The session folder is written whole or not at all (pipeline.files.atomic_dir):
+
+    session.toml, markers.toml (the marker set used), videos/<cam>.mp4, calibration/<cam>.mp4
+    truth/markers.parquet      true 3D marker centres, columns of markers.parquet
+                               (reproj_px 0, n_views = cameras that truly see the marker)
+    truth/jaw_pose.parquet     true jaw pose, columns of jaw_pose.parquet (DESIGN.md convention)
+    truth/head_pose.parquet    the skull's anatomical frame in the world, same columns
+    truth/visibility.parquet   frame, time_s, camera, marker, visible, occluded, x_px, y_px:
+                               whether each camera truly sees each marker, and where (distorted
+                               pixels at mid-exposure; also where it is hidden)
+    truth/spurious.parquet     the reflections drawn: camera, first_frame, last_frame, x_px, y_px,
+                               a_px, b_px (semi-axes)
+    truth/board.parquet        per board frame: its pose (board -> world) and visible_<camera>
+    truth/cameras.toml         the true rig (world = the board at calibration frame 0)
+    truth/face.toml            where the markers really sit (placement error), anatomical frame
+"""
+
+from __future__ import annotations
+
+import shutil
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from capture.markerset import load_marker_set
+from capture.synth.session import SessionTruth, render_session
+from capture.synth.subject import SubjectSpec, subject_spec
+
+from . import tables
+from .errors import InputError
+from .files import atomic_dir, write_parquet, write_text
+from .paths import DATA_DIR
+from .progress import progress, stage
+
+DEFAULTS = DATA_DIR / "synth.toml"
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _resolve(doc: dict, base: Path) -> dict:
+    """Make the relative paths of a document absolute against its own folder."""
+    doc = dict(doc)
+    if isinstance(doc.get("marker_set"), str):
+        doc["marker_set"] = str((base / doc["marker_set"]).resolve())
+    jm = doc.get("motion", {}).get("jaw_model", {})
+    if isinstance(jm.get("folder"), str):
+        doc["motion"] = dict(doc["motion"])
+        doc["motion"]["jaw_model"] = dict(jm, folder=str((base / jm["folder"]).resolve()))
+    return doc
+
+
+def load_subject(path: str | Path, defaults: Path = DEFAULTS) -> tuple[SubjectSpec, Path]:
+    """The subject file merged over the defaults, validated; and the marker-set path."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such subject file")
+    try:
+        doc = tomllib.loads(path.read_text())
+        base = tomllib.loads(defaults.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    merged = _merge(_resolve(base, defaults.parent), _resolve(doc, path.parent))
+    spec = subject_spec(merged, str(path))
+    return spec, Path(merged["marker_set"])
+
+
+def _toml_str(v) -> str:
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_str(x) for x in v) + "]"
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+def session_toml(spec: SubjectSpec, subject_file: Path) -> str:
+    b = spec.board
+    return "\n".join([
+        f"# Synthetic session rendered by `jawlab synth {subject_file.name}` (virtual rig; truth in truth/).",
+        f"subject = {_toml_str(spec.subject)}",
+        f"rate_hz = {spec.rate_hz!r}",
+        f"cameras = {_toml_str(list(spec.rig.names))}",
+        'marker_set = "markers.toml"',
+        "",
+        "[rest]  # mouth closed",
+        "start_s = 0.0",
+        f"duration_s = {spec.motion.rest_s!r}",
+        "",
+        "[calibration]  # the board in calibration/<camera>.mp4",
+        f"inner_corners = [{b.columns}, {b.rows}]",
+        f"square_mm = {b.square_m * 1e3!r}",
+        f"margin_squares = {b.margin_squares!r}",
+        "fix_k3 = true",
+        f"rate_hz = {spec.calibration_rate_hz!r}",
+        "",
+        "[synthetic]",
+        f"subject_file = {_toml_str(str(subject_file.resolve()))}",
+        f"seed = {spec.seed}",
+        f"duration_s = {spec.duration_s!r}",
+        "",
+    ])
+
+
+def write_truth(folder: Path, truth: SessionTruth) -> None:
+    """truth/ tables (see the module docstring)."""
+    t = folder / "truth"
+    conv = {"convention": "DESIGN.md: reference-point translation and x-y-z Euler angles from rest; "
+                          "opening is +ry (the paper's Table III gives it as negative)"}
+    tables.write_markers(t / "markers.parquet", truth.markers, {"source": "virtual rig truth"})
+    tables.write_jaw_pose(t / "jaw_pose.parquet", truth.time_s, truth.jaw_pose, conv)
+    tables.write_jaw_pose(t / "head_pose.parquet", truth.time_s, truth.head_pose,
+                          {"convention": "skull anatomical frame -> world: p_w = R p + t, t in x/y/z_mm, "
+                                        "R = Rz Ry Rx of rx/ry/rz_deg"})
+    F, C, M = truth.visible.shape
+    cams = truth.rig.names
+    vis = pd.DataFrame({
+        "frame": np.repeat(np.arange(F), C * M).astype(np.int64),
+        "time_s": np.repeat(truth.time_s, C * M),
+        "camera": np.tile(np.repeat(np.asarray(cams, dtype=object), M), F),
+        "marker": np.tile(np.asarray(truth.markers.names, dtype=object), F * C),
+        "visible": truth.visible.ravel(),
+        "occluded": truth.occluded.ravel(),
+        "x_px": truth.pixels[..., 0].ravel(),
+        "y_px": truth.pixels[..., 1].ravel(),
+    })
+    write_parquet(t / "visibility.parquet", vis, {"frame": "1", "time_s": "s", "camera": "1", "marker": "1",
+                                                  "visible": "1", "occluded": "1", "x_px": "px", "y_px": "px"},
+                  {"pixels": "distorted image coordinates at mid-exposure; pixel (row i, col j) centre = (j, i)"})
+    sp = truth.spurious
+    spur = pd.DataFrame({
+        "camera": np.asarray([cams[int(c)] for c in sp[:, 0]], dtype=object),
+        "first_frame": sp[:, 1].astype(np.int64), "last_frame": sp[:, 2].astype(np.int64),
+        "x_px": sp[:, 3], "y_px": sp[:, 4], "a_px": sp[:, 5], "b_px": sp[:, 6],
+    })
+    write_parquet(t / "spurious.parquet", spur, {"camera": "1", "first_frame": "1", "last_frame": "1",
+                                                 "x_px": "px", "y_px": "px", "a_px": "px", "b_px": "px"})
+    board = tables.pose_to_frame(np.arange(len(truth.board_poses), dtype=float), truth.board_poses)
+    board = board.rename(columns={"time_s": "frame"})
+    board["frame"] = board["frame"].astype(np.int64)
+    for c, name in enumerate(cams):
+        board[f"visible_{name}"] = truth.board_visible[:, c]
+    write_parquet(t / "board.parquet", board, {c: tables.POSE_UNITS.get(c, "1") for c in board.columns},
+                  {"convention": "board -> world; world = board at frame 0"})
+    write_text(t / "cameras.toml", truth.rig.to_toml({"world": "board frame at calibration frame 0",
+                                                      "source": "virtual rig truth"}))
+    lines = ["# Where the virtual rig put each marker (nominal + placement error), jawlab anatomical frame, mm",
+             "# (x anterior, y left, z up), and the skin normal it used for visibility."]
+    for name, body, p, n in zip(truth.face.names, truth.face.bodies, truth.face.positions, truth.face.normals):
+        lines += ["", f"[markers.{name}]", f'body = "{body}"',
+                  f"position_mm = [{', '.join(f'{v * 1e3:.4f}' for v in p)}]",
+                  f"normal = [{', '.join(f'{v:.6f}' for v in n)}]"]
+    write_text(t / "face.toml", "\n".join(lines) + "\n")
+
+
+def synthesize(subject_file: str | Path, out: str | Path) -> SessionTruth:
+    """Render the session of `subject_file` into `out` (atomically) and return its truth."""
+    subject_file = Path(subject_file)
+    spec, ms_path = load_subject(subject_file)
+    marker_set = load_marker_set(ms_path)
+    out = Path(out)
+    total = spec.n_frames * len(spec.rig.names) + spec.calibration_frames * len(spec.rig.names)
+    ticks = iter(progress(range(total), total, f"rendering {spec.subject}"))
+    with atomic_dir(out) as tmp:
+        truth = render_session(spec, marker_set, tmp, lambda: next(ticks, None))
+        shutil.copyfile(ms_path, tmp / "markers.toml")
+        write_text(tmp / "session.toml", session_toml(spec, subject_file))
+        stage(f"writing {out / 'truth'}")
+        write_truth(tmp, truth)
+    return truth
+
+
+def run(args) -> int:
+    truth = synthesize(args.subject, args.out)
+    F, C, _ = truth.visible.shape
+    seen2 = (truth.visible.sum(1) >= 2).mean()
+    print(f"{args.out}: {F} frames x {C} cameras ({', '.join(truth.rig.names)}), "
+          f"{len(truth.meta['cycles'])} chewing cycles; markers seen by >= 2 cameras in {100 * seen2:.1f} % "
+          f"of marker-frames; {len(truth.spurious)} reflections")
+    return 0
