@@ -17,6 +17,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
+import math
+
 import cv2
 import numpy as np
 
@@ -89,10 +91,39 @@ def blob_centre(roi: np.ndarray, level: int, region: np.ndarray | None = None) -
         return None
     # principal axes of the intensity distribution, from the central second moments
     mu20, mu02, mu11 = m["mu20"], m["mu02"], m["mu11"]
-    spread = np.sqrt(4 * mu11 * mu11 + (mu20 - mu02) ** 2)
+    spread = math.sqrt(4 * mu11 * mu11 + (mu20 - mu02) ** 2)
     major, minor = mu20 + mu02 + spread, mu20 + mu02 - spread
-    elongation = float(np.sqrt(major / minor)) if minor > 0 else np.inf
+    elongation = math.sqrt(major / minor) if minor > 0 else math.inf
     return m["m10"] / m["m00"], m["m01"] / m["m00"], peak, peak - darkest, elongation
+
+
+class MarkerDetector:
+    """Detection of one camera's frames, reusing its working buffer from frame to frame.
+
+    (Fresh full-frame buffers cost page faults that can outweigh the detection itself.)
+    Call it with an image and optionally a region, as `detect_markers`.
+    """
+
+    def __init__(self, config: DetectConfig):
+        self.config = config
+        self._binary: np.ndarray | None = None
+
+    def __call__(self, image: np.ndarray, region: tuple[int, int, int, int] | None = None,
+                 points: np.ndarray | None = None, radius: np.ndarray | None = None) -> Detections:
+        """Blobs of `image` within `region` (x0, y0, x1, y1) (default all), and if `points`
+        (K, 2) and `radius` (K,) are given, only those within a disc around a point."""
+        grey = to_grey(image)
+        if self._binary is None or self._binary.shape != grey.shape:
+            self._binary = np.empty(grey.shape, np.uint8)
+        height, width = grey.shape
+        x0, y0, x1, y1 = region if region is not None else (0, 0, width, height)
+        sub, binary = grey[y0:y1, x0:x1], self._binary[y0:y1, x0:x1]
+        cv2.threshold(sub, self.config.threshold, 255, cv2.THRESH_BINARY, dst=binary)
+        discs = None if points is None else (np.asarray(points) - (x0, y0), np.asarray(radius))
+        found = find_blobs(sub, binary, self.config, discs)
+        if x0 or y0:
+            found.centres += (x0, y0)
+        return found
 
 
 def detect_markers(image: np.ndarray, config: DetectConfig,
@@ -101,35 +132,43 @@ def detect_markers(image: np.ndarray, config: DetectConfig,
 
     image: (H, W) uint8 grey (or RGB, converted). region: (x0, y0, x1, y1) pixels to
     search (default the whole image); centres are in the whole image's pixels either way.
-    Returns the accepted blobs.
+    Returns the accepted blobs. (For a stream of frames, a `MarkerDetector` per camera
+    reuses its buffer.)
     """
-    grey = to_grey(image)
-    if region is not None:
-        x0, y0, x1, y1 = region
-        found = detect_markers(grey[y0:y1, x0:x1], config)
-        found.centres += (x0, y0)
-        return found
-    _, binary = cv2.threshold(grey, config.threshold, 255, cv2.THRESH_BINARY)
+    return MarkerDetector(config)(image, region)
+
+
+def find_blobs(grey: np.ndarray, binary: np.ndarray, config: DetectConfig,
+               discs: tuple[np.ndarray, np.ndarray] | None = None) -> Detections:
+    """The accepted blobs of a grey image given its thresholded image (same shape);
+    with `discs` (points (K, 2), radius (K,)), only blobs whose box centre lies in one."""
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
         return Detections.empty()
     height, width = grey.shape
     margin = config.roi_margin_px
     level = max(int(config.threshold) - 1, 0)
-    boxes = np.array([cv2.boundingRect(c) for c in contours]).reshape(-1, 4)
-    big = np.flatnonzero(boxes[:, 2] * boxes[:, 3] >= config.min_area_px)
-    # boxes (grown by the margin) that reach into each other
-    lo = boxes[big, :2] - margin
-    hi = boxes[big, :2] + boxes[big, 2:] + margin
-    crowded = ((lo[:, None] < hi[None]) & (hi[:, None] > lo[None])).all(axis=-1).sum(axis=1) > 1
+    min_box = config.min_area_px
+    centres = [] if discs is None else [(float(x), float(y), float(r) ** 2)
+                                        for (x, y), r in zip(discs[0], discs[1])]
+    # plain Python: a frame has a handful of blobs, for which numpy's call overhead dominates
+    boxes = []
+    for contour in contours:
+        x, y, w, h = cv2.boundingRect(contour)
+        if w * h < min_box:
+            continue
+        if centres:
+            bx, by = x + w / 2, y + h / 2
+            if not any((bx - px) ** 2 + (by - py) ** 2 <= r2 for px, py, r2 in centres):
+                continue
+        boxes.append((x - margin, y - margin, x + w + margin, y + h + margin, contour))
     rows = []
-    for k, crowd in zip(big, crowded):
-        contour = contours[k]
-        x, y, w, h = boxes[k]
-        x0, y0 = max(x - margin, 0), max(y - margin, 0)
-        x1, y1 = min(x + w + margin, width), min(y + h + margin, height)
+    for k, (gx0, gy0, gx1, gy1, contour) in enumerate(boxes):
+        x0, y0, x1, y1 = max(gx0, 0), max(gy0, 0), min(gx1, width), min(gy1, height)
         mask = binary[y0:y1, x0:x1]
-        if crowd:
+        crowded = any(j != k and ox0 < gx1 and ox1 > gx0 and oy0 < gy1 and oy1 > gy0
+                      for j, (ox0, oy0, ox1, oy1, _) in enumerate(boxes))
+        if crowded:
             # another blob reaches into this one's box: keep to this blob's own pixels, or
             # the neighbour's pull the centre
             region = np.zeros(mask.shape, np.uint8)
@@ -144,7 +183,7 @@ def detect_markers(image: np.ndarray, config: DetectConfig,
             perimeter = cv2.arcLength(contour, True)
             # the outline runs through the boundary pixels' centres: add the half pixel
             # rim back so a digital disc scores close to 1
-            circularity = 4 * np.pi * area / (perimeter + np.pi) ** 2 if perimeter > 0 else 0.0
+            circularity = 4 * math.pi * area / (perimeter + math.pi) ** 2 if perimeter > 0 else 0.0
             if circularity < config.min_circularity:
                 continue
         found = blob_centre(grey[y0:y1, x0:x1], level, region)
@@ -162,5 +201,6 @@ def detect_markers(image: np.ndarray, config: DetectConfig,
 
 def detect_stream(frames: Iterable[np.ndarray], config: DetectConfig) -> Iterator[Detections]:
     """Detections of each frame as the frames arrive (memory does not grow with length)."""
+    detector = MarkerDetector(config)
     for frame in frames:
-        yield detect_markers(frame, config)
+        yield detector(frame)

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Rig
-from .detect import DetectConfig, detect_markers
+from .detect import DetectConfig, MarkerDetector
 from .errors import InputError
 from .markerset import MarkerSet
 from .track import MarkerTracker, TrackConfig
@@ -183,6 +183,7 @@ def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, c
 def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfig, times: np.ndarray,
                   n_frames: int, progress: Progress | None) -> int:
     """Decode, detect and track every frame; fills `times`; returns the number of frames."""
+    detectors = [MarkerDetector(detect) for _ in paths]
     steps: Iterable = per_frame_in_step(paths, lambda image: image)
     if progress is not None:
         steps = progress(steps, n_frames, "markers")
@@ -191,11 +192,11 @@ def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfi
         if count < n_frames:
             times[count] = time_s
         # between full-frame searches, only where the tracker can use what is found
-        if count % detect.full_frame_every == 0:
-            regions = [None] * len(images)
-        else:
-            regions = tracker.search_regions(detect.search_margin_px)
-        tracker.update([detect_markers(image, detect, region).centres for image, region in zip(images, regions)])
+        areas = [None] * len(images) if count % detect.full_frame_every == 0 else \
+            tracker.search_areas(detect.search_margin_px)
+        tracker.update([(detector(image) if area is None else
+                         detector(image, area.region, area.points, area.radius)).centres
+                        for detector, image, area in zip(detectors, images, areas)])
         count += 1
     return count
 

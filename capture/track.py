@@ -92,6 +92,16 @@ class _State:
                       self.trusted.copy())
 
 
+@dataclass
+class SearchArea:
+    """Where to look in one image: region (x0, y0, x1, y1) px, and within it discs around
+    `points` (K, 2) px of `radius` (K,) px; blobs outside every disc are of no use."""
+
+    region: tuple[int, int, int, int]
+    points: np.ndarray
+    radius: np.ndarray
+
+
 class MarkerTracker:
     """Labels the detections of a rig's cameras with the marker set's names, frame by frame.
 
@@ -144,28 +154,36 @@ class MarkerTracker:
             return
         self._labels.append(self._step(views, self._state))
 
-    def search_regions(self, margin_px: float) -> list[tuple[int, int, int, int] | None]:
-        """Where each camera's next frame can hold detections the tracker will use:
-        (x0, y0, x1, y1) around the projections of the markers' predicted positions,
-        `margin_px` wider; None (the whole image) before identification or while a body
-        is lost (it is looked for anywhere, see `_reacquire`)."""
+    def search_areas(self, margin_px: float) -> list[SearchArea | None]:
+        """Where each camera's next frame can hold detections the tracker will use.
+
+        Around the projection of each marker's predicted position: its gate, or for a
+        marker whose position is extrapolated the rescue radius seen from the camera if
+        larger, plus `margin_px` (a blob's own size). None (the whole image) before
+        identification or while a body is lost (it is looked for anywhere, see `_reacquire`).
+        """
         state = self._state
         if state is None or (state.lost >= self.config.reacquire_after_frames).any():
             return [None] * len(self.rig)
+        cfg = self.config
         predicted = state.position + state.velocity
-        regions: list[tuple[int, int, int, int] | None] = []
-        for cam in self.rig:
+        gate = self._gate(state)
+        rescue = np.minimum(self._innovation + cfg.rescue_growth_mm * 1e-3 * state.age, cfg.rescue_radius_mm * 1e-3)
+        areas: list[SearchArea | None] = []
+        for c, cam in enumerate(self.rig):
             with np.errstate(invalid="ignore"):
                 px = cam.project(predicted)
             if not np.isfinite(px).all():
-                regions.append(None)
+                areas.append(None)
                 continue
-            lo = np.floor(px.min(axis=0) - margin_px).astype(int)
-            hi = np.ceil(px.max(axis=0) + margin_px).astype(int)
+            depth = predicted @ cam.R[2] + cam.t[2]
+            radius = np.maximum(gate, np.where(state.age > 0, rescue * self._focal[c] / depth, 0.0)) + margin_px
+            lo = np.floor((px - radius[:, None]).min(axis=0)).astype(int)
+            hi = np.ceil((px + radius[:, None]).max(axis=0)).astype(int)
             x0, y0 = max(lo[0], 0), max(lo[1], 0)
             x1, y1 = min(hi[0], cam.width), min(hi[1], cam.height)
-            regions.append((x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None)
-        return regions
+            areas.append(SearchArea((x0, y0, x1, y1), px, radius) if x1 > x0 and y1 > y0 else None)
+        return areas
 
     def labelled_pixels(self) -> np.ndarray:
         """(F, C, M, 2) labelled distorted pixels of every frame so far (NaN where not found)."""
