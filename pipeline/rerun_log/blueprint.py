@@ -127,13 +127,14 @@ def replay_blueprint() -> rrb.Blueprint:
 
 
 def demo_blueprint(subjects: Sequence[tuple[str, str, Sequence[str], Eye | None]], robot_root: str = "/",
-                   workspace_origin: str = "/workspace") -> rrb.Blueprint:
-    """The whole chain. `subjects`: (label, root, cameras, eye) per session, the first in the overview.
+                   workspace_origin: str = "/workspace", overview: str | None = None) -> rrb.Blueprint:
+    """The whole chain. `subjects`: (label, root, cameras, eye) per session; `overview`: the label
+    of the one shown beside the robot (default the first).
 
-    The overview shows the first subject's 3D scene and video beside the robot replaying
-    its chewing, all on the capture's `time` timeline.
+    The overview shows that subject's 3D scene and video beside the robot replaying its
+    chewing, all on the capture's `time` timeline.
     """
-    label, root, cameras, eye = subjects[0]
+    label, root, cameras, eye = next((s for s in subjects if s[0] == overview), subjects[0])
     scene, series = robot_views(robot_root)
     overview = rrb.Horizontal(
         scene_view(root, f"3D {label}", eye),

@@ -70,7 +70,7 @@ def copy_recording(rec: rr.RecordingStream, source: str | os.PathLike, root: str
     if skull is not None and skull[0] is not None and markers:
         R = Rotation.from_quat(np.reshape(skull[0][0], 4)).as_matrix()  # xyzw
         eye = bp.eye_on_head(R[None], np.reshape(skull[1][0], (1, 3)), np.mean(np.asarray(markers), axis=0))
-    return CopiedSession(label, root, cameras, eye)
+    return CopiedSession(label, root, sorted(cameras), eye)
 
 
 AXES = ("x", "y", "z", "rx", "ry", "rz")
@@ -101,9 +101,11 @@ def robot_run_from_table(table: pd.DataFrame, contact_z: float | None = None,
 
 def write_demo_recording(path: str | os.PathLike, sessions: Sequence[tuple[str, Path]], run: RobotRun | None,
                          base_points: np.ndarray | None, platform_points: np.ndarray | None,
-                         workspace_text: str, capture_time_offset: float | None = None) -> Path:
+                         workspace_text: str, capture_time_offset: float | None = None,
+                         overview: str | None = None) -> Path:
     """demo.rrd: the sessions (label, process.rrd) under /subjects/<label>, the robot under /robot
-    (on sim_time and, with `capture_time_offset`, on the capture's time), the pooled table."""
+    (on sim_time and, with `capture_time_offset`, on the capture's time), the pooled table.
+    `overview`: the label of the session shown beside the robot (the one it replays)."""
     path = Path(path)
     copied: list[CopiedSession] = []
     with recording(path, None, name="jawlab demo") as rec:
@@ -113,6 +115,7 @@ def write_demo_recording(path: str | os.PathLike, sessions: Sequence[tuple[str, 
             log_robot_run(rec, run, base_points, platform_points, "/", capture_time_offset=capture_time_offset)
         log_text(rec, "workspace/pooled", workspace_text)
         rec.send_blueprint(bp.demo_blueprint([(c.label, c.root, c.cameras, c.eye) for c in copied],
-                                             robot_root="/", workspace_origin="/workspace/pooled"),
+                                             robot_root="/", workspace_origin="/workspace/pooled",
+                                             overview=overview),
                            make_active=False, make_default=True)
     return path
