@@ -54,7 +54,7 @@ def constraint_count(n_points: int, n_rays: int) -> int:
 
 def fit_points_and_rays(shape: np.ndarray, R: np.ndarray, t: np.ndarray, points: np.ndarray,
                         point_weight: np.ndarray, ray_centres: np.ndarray, ray_directions: np.ndarray,
-                        ray_weight: np.ndarray, iterations: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                        ray_weight: np.ndarray, iterations: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pose of a body whose markers are observed as points and/or rays (Gauss-Newton from R, t).
 
     shape (n, 3); points (n, 3) where point_weight > 0 (a reconstructed marker, or a weak
@@ -63,31 +63,37 @@ def fit_points_and_rays(shape: np.ndarray, R: np.ndarray, t: np.ndarray, points:
     p = R shape + t. Returns R, t and the rays' misses (n,) (distance of each marker
     from its ray, m; 0 where no ray).
     """
-    pw = np.sqrt(np.asarray(point_weight, dtype=float))
-    rw = np.sqrt(np.asarray(ray_weight, dtype=float))
+    pw = np.asarray(point_weight, dtype=float)
+    rw = np.asarray(ray_weight, dtype=float)
+    n = len(shape)
     d = np.where(rw[:, None] > 0, ray_directions, 0.0)
     d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
-    perp = np.eye(3)[None] - d[:, :, None] * d[:, None, :]  # (n, 3, 3) projector off each ray
+    # per marker, the weighted metric of its residual: w_p I (point) + w_r (I - d d^T) (ray)
+    metric = pw[:, None, None] * np.eye(3) + rw[:, None, None] * (np.eye(3) - d[:, :, None] * d[:, None, :])
     X = np.where(pw[:, None] > 0, points, 0.0)
     C = np.where(rw[:, None] > 0, ray_centres, 0.0)
+    # the metric's target: sum_w (I) X + sum_w (I - dd^T) C, so r_k = metric_k p_k - target_k
+    target = pw[:, None] * X + np.einsum("nij,nj->ni", metric - pw[:, None, None] * np.eye(3), C)
     for _ in range(iterations):
         p = shape @ R.T + t
         centre = p.mean(axis=0)
-        # d p / d (w, v) for p' = exp(w) (p - centre) + centre + v: [-[p - centre]x, I]
-        J_point = np.concatenate([-skew(p - centre), np.broadcast_to(np.eye(3), (len(p), 3, 3))], axis=2)
-        r_pt = (p - X) * pw[:, None]
-        J_pt = J_point * pw[:, None, None]
-        r_ray = np.einsum("nij,nj->ni", perp, p - C) * rw[:, None]
-        J_ray = np.einsum("nij,njk->nik", perp, J_point) * rw[:, None, None]
-        J = np.concatenate([J_pt.reshape(-1, 6), J_ray.reshape(-1, 6)])
-        r = np.concatenate([r_pt.ravel(), r_ray.ravel()])
-        H = J.T @ J + 1e-12 * np.eye(6)
-        step = -np.linalg.solve(H, J.T @ r)
+        q = p - centre
+        # d p / d (w, v) = [-[q]x, I]; normal equations of sum r^T M r with r = p - target point
+        J = np.zeros((n, 3, 6))
+        J[:, 0, 1], J[:, 0, 2] = q[:, 2], -q[:, 1]
+        J[:, 1, 0], J[:, 1, 2] = -q[:, 2], q[:, 0]
+        J[:, 2, 0], J[:, 2, 1] = q[:, 1], -q[:, 0]
+        J[:, 0, 3] = J[:, 1, 4] = J[:, 2, 5] = 1.0
+        MJ = metric @ J                                   # (n, 3, 6)
+        g = np.einsum("nij,ni->j", MJ, p) - np.einsum("nij,ni->j", J, target)
+        H = np.einsum("nki,nkj->ij", J, MJ) + 1e-12 * np.eye(6)
+        step = -np.linalg.solve(H, g)
         dR = rotation_from_vector(step[:3])
         R = dR @ R
         t = dR @ (t - centre) + centre + step[3:]
-        if np.linalg.norm(step) < 1e-10:
+        if abs(step).max() < 1e-9:
             break
     p = shape @ R.T + t
-    miss = np.where(rw > 0, np.linalg.norm(np.einsum("nij,nj->ni", perp, p - C), axis=1), 0.0)
+    rel = p - C
+    miss = np.where(rw > 0, np.linalg.norm(rel - (rel * d).sum(axis=1, keepdims=True) * d, axis=1), 0.0)
     return R, t, miss

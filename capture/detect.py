@@ -126,6 +126,39 @@ class MarkerDetector:
         return found
 
 
+    def windows(self, image: np.ndarray, points: np.ndarray, radius: np.ndarray) -> Detections:
+        """Blobs whose box centre lies within `radius` (K,) px of `points` (K, 2) px.
+
+        Each point's square window is searched on its own (few pixels); a blob cut by a
+        window's edge is left to the window that holds it whole, and a blob whole in two
+        overlapping windows is kept once.
+        """
+        grey = to_grey(image)
+        if self._binary is None or self._binary.shape != grey.shape:
+            self._binary = np.empty(grey.shape, np.uint8)
+        height, width = grey.shape
+        cfg = self.config
+        rows: dict[tuple[float, float], tuple] = {}
+        for (px, py), r in zip(np.asarray(points, dtype=float).tolist(), np.asarray(radius, dtype=float).tolist()):
+            if not (math.isfinite(px) and math.isfinite(py)):
+                continue
+            x0, y0 = max(int(px - r), 0), max(int(py - r), 0)
+            x1, y1 = min(int(px + r) + 1, width), min(int(py + r) + 1, height)
+            if x1 - x0 < 3 or y1 - y0 < 3:
+                continue
+            sub, binary = grey[y0:y1, x0:x1], self._binary[y0:y1, x0:x1]
+            cv2.threshold(sub, cfg.threshold, 255, cv2.THRESH_BINARY, dst=binary)
+            edges = (x0 > 0, y0 > 0, x1 < width, y1 < height)
+            found = find_blobs(sub, binary, cfg, ((px - x0, py - y0), r), edges)
+            for (cx, cy), a, pk, ct in zip(found.centres.tolist(), found.areas.tolist(), found.peaks.tolist(),
+                                           found.contrast.tolist()):
+                rows[(round(cx + x0, 6), round(cy + y0, 6))] = (cx + x0, cy + y0, a, pk, ct)
+        if not rows:
+            return Detections.empty()
+        a = np.array(list(rows.values()), dtype=float)
+        return Detections(a[:, :2].copy(), a[:, 2].copy(), a[:, 3].copy(), a[:, 4].copy())
+
+
 def detect_markers(image: np.ndarray, config: DetectConfig,
                    region: tuple[int, int, int, int] | None = None) -> Detections:
     """Sub-pixel centres of the marker-like bright blobs of one image.
@@ -139,9 +172,13 @@ def detect_markers(image: np.ndarray, config: DetectConfig,
 
 
 def find_blobs(grey: np.ndarray, binary: np.ndarray, config: DetectConfig,
-               discs: tuple[np.ndarray, np.ndarray] | None = None) -> Detections:
-    """The accepted blobs of a grey image given its thresholded image (same shape);
-    with `discs` (points (K, 2), radius (K,)), only blobs whose box centre lies in one."""
+               discs: tuple | None = None, cut_edges: tuple[bool, bool, bool, bool] | None = None) -> Detections:
+    """The accepted blobs of a grey image given its thresholded image (same shape).
+
+    discs: (points (K, 2), radius (K,)) or one ((x, y), r): only blobs whose box centre lies
+    in a disc. cut_edges: (left, top, right, bottom) edges of a window cut out of a larger
+    image, True where a blob touching that edge may be cut: such blobs are left out.
+    """
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
         return Detections.empty()
@@ -149,13 +186,20 @@ def find_blobs(grey: np.ndarray, binary: np.ndarray, config: DetectConfig,
     margin = config.roi_margin_px
     level = max(int(config.threshold) - 1, 0)
     min_box = config.min_area_px
-    centres = [] if discs is None else [(float(x), float(y), float(r) ** 2)
-                                        for (x, y), r in zip(discs[0], discs[1])]
+    if discs is None:
+        centres = []
+    elif np.ndim(discs[1]) == 0:
+        centres = [(float(discs[0][0]), float(discs[0][1]), float(discs[1]) ** 2)]
+    else:
+        centres = [(float(x), float(y), float(r) ** 2) for (x, y), r in zip(discs[0], discs[1])]
+    left, top, right, bottom = cut_edges if cut_edges is not None else (False, False, False, False)
     # plain Python: a frame has a handful of blobs, for which numpy's call overhead dominates
     boxes = []
     for contour in contours:
         x, y, w, h = cv2.boundingRect(contour)
         if w * h < min_box:
+            continue
+        if (left and x == 0) or (top and y == 0) or (right and x + w == width) or (bottom and y + h == height):
             continue
         if centres:
             bx, by = x + w / 2, y + h / 2

@@ -194,8 +194,7 @@ def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfi
         # between full-frame searches, only where the tracker can use what is found
         areas = [None] * len(images) if count % detect.full_frame_every == 0 else \
             tracker.search_areas(detect.search_margin_px)
-        tracker.update([(detector(image) if area is None else
-                         detector(image, area.region, area.points, area.radius)).centres
+        tracker.update([(detector(image) if area is None else detector.windows(image, area.points, area.radius)).centres
                         for detector, image, area in zip(detectors, images, areas)])
         count += 1
     return count

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from capture.detect import detect_markers, detect_stream
+from capture.detect import MarkerDetector, detect_markers, detect_stream
 from capture.reconstruct import load_reconstruct_config
 from tests.capture.synthetic import draw_discs
 
@@ -116,3 +116,24 @@ def test_neighbouring_markers_do_not_pull_each_other(config):
         assert len(det) == 2
         errors.append(match_errors(det.centres, np.stack([a, b]))[0])
     assert np.max(errors) < 0.06
+
+
+def test_windows_find_the_same_markers_as_the_whole_image(config):
+    # a tracker's windows around predicted markers: a blob cut by a window's edge is left
+    # to the window that holds it whole; blobs outside every window are not looked at
+    rng = np.random.default_rng(12)
+    truth = spread_centres(rng, 6, min_gap=40.0)
+    others = spread_centres(np.random.default_rng(13), 4, min_gap=40.0)
+    image = draw_discs((720, 1280), np.concatenate([truth, others]), 6.0, seed=4)
+    detector = MarkerDetector(config)
+    whole = detector(image)
+    predicted = truth + rng.normal(0, 3, truth.shape)
+    near = detector.windows(image, predicted, np.full(len(truth), 25.0))
+    _, from_near = match_errors(near.centres, truth)
+    assert len(near) == len(truth) and from_near.max() < 0.05
+    # identical centres to the whole-image search
+    d = np.linalg.norm(near.centres[:, None] - whole.centres[None], axis=-1).min(axis=1)
+    assert d.max() < 1e-9
+    # a window that cuts a marker in half does not report the half
+    half = detector.windows(image, truth[:1] + [14.0, 0.0], np.array([12.0]))
+    assert len(half) == 0
