@@ -26,6 +26,7 @@ from capture.trajectories import MarkerTrajectories
 
 from . import filters, gaps, jaw, muscles, tables, workspace
 from .errors import InputError
+from .files import parquet_metadata
 from .paths import DATA_DIR
 from .process_config import ProcessingConfig, load_processing_config
 from .progress import stage
@@ -47,13 +48,14 @@ class ProcessResult:
     pose_raw: np.ndarray                  # (F, 6) m, rad, before smoothing
     pose: np.ndarray                      # (F, 6) after the configured smoothing
     rest: np.ndarray                      # (F,) bool, the rest segment
+    rest_s: tuple[float, float]           # its (start, duration) s from the start of the record
     rate_hz: float
     chewing_hz: float
     filter_description: str
     workspace: pd.DataFrame
     muscle_set: muscles.MuscleSet
-    muscle_lengths: np.ndarray            # (F, K) m, from the raw or smoothed pose (config.muscle_pose)
-    muscle_pose: str
+    muscle_lengths: np.ndarray            # (F, K) m, from the pose of config.muscle_pose
+    muscle_pose: str                      # what the muscle lengths came from, in words
     part_lengths: np.ndarray              # (F, P) m, each part of each muscle (the lines drawn)
     fits: list[muscles.CycleFit]          # per muscle, a harmonic series per chewing cycle
     global_fits: list[muscles.HarmonicFit]  # per muscle, one series at the chewing frequency
@@ -79,6 +81,18 @@ def smooth(pose: np.ndarray, rate_hz: float, config: ProcessingConfig) -> tuple[
     return filters.moving_average(pose, w), (
         f"centred moving average of {w} samples ({w / rate_hz:.3g} s at {rate_hz:g} Hz); at the ends and "
         f"next to gaps the window shrinks to the samples that exist")
+
+
+def muscle_pose_of(pose_raw: np.ndarray, pose: np.ndarray, rate_hz: float,
+                   config: ProcessingConfig) -> tuple[np.ndarray, str]:
+    """The jaw pose the muscle lengths are computed from ([muscles] pose), and its description."""
+    if config.muscle_pose == "smoothed":
+        return pose, "the smoothed jaw pose (jaw_pose.parquet)"
+    if config.muscle_pose == "lowpass" and config.muscle_lowpass_hz < 0.5 * rate_hz:
+        low = filters.butterworth(pose_raw, config.muscle_lowpass_hz, rate_hz, config.muscle_lowpass_order)
+        return low, (f"the raw jaw pose low-passed at {config.muscle_lowpass_hz:g} Hz (zero-phase Butterworth, "
+                     f"order {config.muscle_lowpass_order})")
+    return pose_raw, "the raw jaw pose (jaw_pose_raw.parquet)"
 
 
 def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_set: muscles.MuscleSet,
@@ -128,7 +142,7 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
 
     stage(f"{source}: workspace and muscles")
     table = workspace.workspace(pose, source)
-    muscle_pose = pose if config.muscle_pose == "smoothed" else pose_raw
+    muscle_pose, muscle_source = muscle_pose_of(pose_raw, pose, rate, config)
     Rm, tm = jaw.pose_to_transform(muscle_pose, marker_set.reference_point)
     part_lengths = muscles.part_lengths(muscle_set, tm, Rm)
     lengths = part_lengths @ muscle_set.members.T
@@ -138,7 +152,8 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
                    for k in range(lengths.shape[1])]
     changes = muscles.length_changes(muscle_set.muscle_names, lengths)
     return ProcessResult(source, marker_set, markers, filled, templates, poses, time_s, pose_raw, pose, rest,
-                         rate, chewing, description, table, muscle_set, lengths, config.muscle_pose, part_lengths, fits, global_fits, changes,
+                         (float(start), float(duration)),
+                         rate, chewing, description, table, muscle_set, lengths, muscle_source, part_lengths, fits, global_fits, changes,
                          dropped, missing, warnings)
 
 
@@ -172,6 +187,7 @@ def write_results(result: ProcessResult, out_dir: str | Path) -> list[Path]:
     paths = [out / name for name in OUTPUT_FILES]
     tables.write_markers(paths[0], result.markers, {
         "source": result.source, "marker_set": json.dumps(list(result.marker_set.names)),
+        "rest_s": json.dumps(list(result.rest_s)),  # (start, duration): reused when this file is processed again
         "gaps": json.dumps(result.filled.summary()),
     })
     tables.write_jaw_pose(paths[1], result.time_s, result.pose_raw, _pose_metadata(result, False))
@@ -187,8 +203,7 @@ def write_results(result: ProcessResult, out_dir: str | Path) -> list[Path]:
     tables.write_muscles(paths[4], result.time_s, result.muscle_set.muscle_names, result.muscle_lengths, {
         "attachments": result.muscle_set.source,
         "length": "straight line origin (skull) to insertion (mandible); a muscle is the mean of its parts",
-        "pose": ("the smoothed jaw pose (jaw_pose.parquet)" if result.muscle_pose == "smoothed"
-                 else "the raw jaw pose (jaw_pose_raw.parquet)"),
+        "pose": result.muscle_pose,
         "harmonic_fits": json.dumps(fits),
         "largest_change": json.dumps(result.largest_change),
     })
@@ -277,7 +292,8 @@ def run(args) -> int:
         # Markers reconstructed before (a markers.parquet): run the stages again on them.
         marker_set = load_marker_set(DATA_DIR / "markers.toml")
         markers = tables.read_markers(source)
-        rest = None
+        saved = parquet_metadata(source).get("rest_s")
+        rest = tuple(json.loads(saved)) if saved else None
         out = Path(args.out) if args.out is not None else source.parent
     elif source.is_dir():
         markers, session, pixels = session_markers(source)

@@ -30,7 +30,9 @@ class ProcessingConfig:
     butterworth_cutoff_hz: float = 6.0
     butterworth_order: int = 4
     harmonics: int = 6
-    muscle_pose: str = "raw"
+    muscle_pose: str = "lowpass"
+    muscle_lowpass_hz: float = 10.0
+    muscle_lowpass_order: int = 4
     cycle_threshold: float = 0.1
     #: our marker name -> its label in C3D files (default: the name itself; a "Subject:"
     #: prefix and case are ignored, see capture.c3d)
@@ -79,6 +81,8 @@ def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
         butterworth_order=int(butter.get("order", d.butterworth_order)),
         harmonics=int(_get(doc, path, "muscles", "harmonics", int, d.harmonics)),
         muscle_pose=str(_get(doc, path, "muscles", "pose", str, d.muscle_pose)),
+        muscle_lowpass_hz=float(_get(doc, path, "muscles", "lowpass_hz", num, d.muscle_lowpass_hz)),
+        muscle_lowpass_order=int(_get(doc, path, "muscles", "lowpass_order", int, d.muscle_lowpass_order)),
         cycle_threshold=float(_get(doc, path, "muscles", "cycle_threshold", num, d.cycle_threshold)),
         c3d_labels=dict(labels),
     )
@@ -86,8 +90,10 @@ def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
         raise InputError(f"{path}: [gaps] interpolation must be cubic, pchip or linear")
     if config.filter_method not in ("moving_average", "butterworth"):
         raise InputError(f"{path}: [filter] method must be moving_average or butterworth")
-    if config.muscle_pose not in ("raw", "smoothed"):
-        raise InputError(f"{path}: [muscles] pose must be raw or smoothed")
+    if config.muscle_pose not in ("raw", "lowpass", "smoothed"):
+        raise InputError(f"{path}: [muscles] pose must be raw, lowpass or smoothed")
+    if not config.muscle_lowpass_hz > 0 or config.muscle_lowpass_order < 1:
+        raise InputError(f"{path}: [muscles] lowpass_hz must be positive and lowpass_order >= 1")
     if config.window_samples < 1 or config.harmonics < 1 or config.max_donors < 3:
         raise InputError(f"{path}: window_samples and harmonics must be >= 1, max_donors >= 3")
     if not 0 < config.cycle_threshold < 1:

@@ -177,3 +177,73 @@ def test_c3d_without_the_needed_labels_is_one_clear_error(tmp_path, shared_data,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "kinematics_tennis_serve.c3d" in err[0] and "forehead_center" in err[0]
     assert _unchanged(out)
+
+
+# --- on a rendered session (videos and board footage from the virtual rig; truth known) ------------
+
+@pytest.fixture(scope="module")
+def rendered(rendered_session, tmp_path_factory):
+    """The shared rendered session processed end to end: calibration, reconstruction, stages."""
+    import shutil
+
+    folder = tmp_path_factory.mktemp("rendered") / "session"
+    shutil.copytree(rendered_session.folder, folder)
+    out = folder / "out"
+    assert cli.main(["process", str(folder), "--out", str(out)]) == 0
+    return folder, out
+
+
+def test_rendered_pose_is_within_the_target_before_filtering(rendered):
+    folder, out = rendered
+    time_s, truth = tables.read_jaw_pose(folder / "truth/jaw_pose.parquet")
+    t, raw = tables.read_jaw_pose(out / "jaw_pose_raw.parquet")
+    assert np.allclose(t, time_s)
+    ok = np.isfinite(raw).all(axis=1)
+    assert ok.mean() > 0.85  # frames with a pose (the rest are reported, see below)
+    rms = _rms_per_dof(raw, truth)
+    assert (rms[:3] <= 0.2).all() and (rms[3:] <= 0.1).all(), rms
+    head = tables.read_jaw_pose(folder / "truth/head_pose.parquet")[1]
+    assert np.ptp(head[:, :3], axis=0).max() > 1e-3  # the head did move
+
+
+def test_rendered_workspace_matches_the_truths_with_the_same_filter(rendered, config):
+    folder, out = rendered
+    _, truth = tables.read_jaw_pose(folder / "truth/jaw_pose.parquet")
+    _, raw = tables.read_jaw_pose(out / "jaw_pose_raw.parquet")
+    # The same filter on the same samples: the truth where the pipeline has a pose.
+    same = np.where(np.isfinite(raw).all(axis=1)[:, None], truth, np.nan)
+    expected = workspace.workspace(filters.moving_average(same, config.window_samples))
+    got = tables.read_workspace_csv(out / "workspace.csv")
+    diff = np.abs(got.to_numpy() - expected.to_numpy())
+    assert (diff[:, :3] <= 0.5).all() and (diff[:, 3:] <= 0.3).all(), diff
+
+
+def test_rendered_muscle_harmonic_fits(rendered, config):
+    import json
+
+    _, out = rendered
+    fits = json.loads(parquet_metadata(out / "muscles.parquet")["harmonic_fits"])
+    assert len(fits) == 6
+    for name, fit in fits.items():
+        assert fit["harmonics"] == config.harmonics == 6
+        assert fit["r2"] >= 0.99, (name, fit["r2"])
+        assert len(fit["cycle_starts_s"]) >= 2
+
+
+def test_rendered_skull_markers_missing_for_a_stretch(rendered, tmp_path, capsys):
+    """Two of the three forehead markers lost for 0.3 s: no jaw pose there, reported; the rest kept."""
+    _, out = rendered
+    markers = tables.read_markers(out / "markers.parquet")
+    lost = (markers.time_s >= 1.2) & (markers.time_s < 1.5)
+    markers.positions[lost, markers.names.index("forehead_left")] = np.nan
+    # Keep the session's rest segment, which markers.parquet carries in its metadata.
+    rest = parquet_metadata(out / "markers.parquet")["rest_s"]
+    tables.write_markers(tmp_path / "markers.parquet", markers, {"rest_s": rest})
+    assert cli.main(["process", str(tmp_path / "markers.parquet"), "--out", str(tmp_path / "out")]) == 0
+    printed = capsys.readouterr().out
+    assert "no jaw pose from 1.200 to 1.490 s (30 frames)" in printed
+    _, raw = tables.read_jaw_pose(tmp_path / "out/jaw_pose_raw.parquet")
+    _, before = tables.read_jaw_pose(out / "jaw_pose_raw.parquet")
+    assert np.isnan(raw[lost]).all()
+    keep = ~lost & np.isfinite(before).all(axis=1)
+    assert np.allclose(raw[keep], before[keep], atol=1e-9)
