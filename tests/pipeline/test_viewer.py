@@ -25,8 +25,9 @@ from pipeline.view import headless_viewer, software_vulkan
 F, FPS, W, H = 60, 30.0, 320, 240
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def viewer():
+    """A fresh headless viewer per test (it starts in under a second): one recording each."""
     reason = software_vulkan()
     if reason:
         pytest.skip(reason)
@@ -92,11 +93,12 @@ def not_blank(img: np.ndarray) -> float:
 
 
 def open_and_wait(client, path: Path, timeout_s: float = 30.0):
-    client.open(str(path))
+    """Open `path` and wait until it is loaded and shown."""
+    opened = set(client.open(str(path)).store_ids)
     deadline = time.monotonic() + timeout_s
     while True:
         state = client.get_state()
-        if not state.loading and state.views:
+        if not state.loading and state.views and state.active_recording in opened:
             return state
         if time.monotonic() > deadline:
             raise AssertionError(f"the viewer still loads {path} after {timeout_s} s: {state.loading}")
@@ -269,3 +271,45 @@ def test_view_refuses_a_truncated_or_missing_file(small_recording, tmp_path, cap
     assert "cut.rrd" in capsys.readouterr().err
     assert main(["view", str(tmp_path / "absent.rrd")]) == 2
     assert "absent.rrd: no such file" in capsys.readouterr().err
+
+
+# ---- the demo's recording -------------------------------------------------------------
+
+def video_shown(video: Path, seconds: float):
+    frame = frame_at(video, seconds)
+
+    def check(img) -> str:
+        score = video_match(img, frame)
+        return "" if score > 0.8 else f"the video frame is not shown (correlation {score:.2f})"
+    return check
+
+
+def drawn(min_fraction: float):
+    def check(img) -> str:
+        frac = not_blank(img)
+        return "" if frac > min_fraction else f"next to nothing drawn ({frac:.1%} of the pixels)"
+    return check
+
+
+@pytest.mark.slow  # runs the demo (shortened) unless test_demo.py already did
+def test_viewer_renders_the_demo_in_the_middle_of_the_recording(viewer, tmp_path_factory):
+    """demo.rrd opens on its overview: the first subject's bones in 3D, its jaw translation over
+    time, its first camera's video frame, and the robot."""
+    from tests.pipeline.test_demo import demo_output
+
+    import re
+
+    out, printed = demo_output(tmp_path_factory)
+    state = open_and_wait(viewer, out / "demo.rrd")
+    subject = re.search(r"\[replay of (\S+)'s chewing", printed).group(1)  # the one beside the robot
+    (timeline,) = [t for t in state.recordings[0].timelines if t.name == "time"]
+    mid = 0.5 * (timeline.start + timeline.end) * 1e-9
+    video = sorted((out / "sessions" / subject / "videos").glob("*.mp4"))[0]
+    failures = check_views(viewer, "time", mid, {
+        f"3D {subject}": bones_check,
+        "jaw translation (mm)": series_check(JAW_COLOURS),
+        f"camera {video.stem}": video_shown(video, mid),
+        "robot": drawn(0.02),
+        "contact force (N)": series_check([(230, 60, 50)]),
+    })
+    assert not failures, failures

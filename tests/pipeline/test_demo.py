@@ -1,0 +1,195 @@
+"""`jawlab demo`: the whole chain on the sample, one demo.rrd.
+
+The demo runs once per test session (`demo_output`, shared with test_viewer.py) on the
+three sample subjects shortened to DEMO_SECONDS each (the same chain, less footage, so
+the tests stay quick); `make demo` runs them at full length. Its files are checked
+against each other: each session copied into demo.rrd has as many rows as the tables
+`jawlab process` wrote, the robot as many as replay.parquet, and every .rrd verifies.
+The demo's last stage (writing demo.rrd) interrupted leaves it complete or absent.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+from contextlib import redirect_stdout
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import cli, demo, tables
+from pipeline.rerun_log.readback import read_rrd, timelines, verify
+
+pytestmark = pytest.mark.slow  # one demo run, about 25-40 s on 2 cores, shared by all tests here
+
+ROOT = Path(__file__).resolve().parents[2]
+DEMO_SECONDS = 2.5
+_CACHE: dict = {}
+
+
+def shortened_subjects(folder: Path) -> list[Path]:
+    """Copies of the sample subjects, each lasting DEMO_SECONDS."""
+    out = []
+    for subject in demo.sample_subjects():
+        text = subject.read_text()
+        text, n = re.subn(r"(?m)^duration_s\s*=.*$", f"duration_s = {DEMO_SECONDS}", text, count=1)
+        if n == 0:
+            text += f"\n[session]\nduration_s = {DEMO_SECONDS}\n"
+        path = folder / subject.name
+        path.write_text(text)
+        out.append(path)
+    return out
+
+
+def demo_output(tmp_path_factory) -> tuple[Path, str]:
+    """Run `jawlab demo` once (shortened subjects): its folder and what it printed."""
+    if "run" not in _CACHE:
+        base = tmp_path_factory.mktemp("demo")
+        subjects = shortened_subjects(base)
+        out = base / "demo"
+        buf = io.StringIO()
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(demo, "sample_subjects", lambda: subjects)
+            with redirect_stdout(buf):
+                code = cli.main(["demo", "--out", str(out)])
+        _CACHE["run"] = (code, out, buf.getvalue())
+    code, out, text = _CACHE["run"]
+    assert code == 0, text
+    return out, text
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out, text = demo_output(tmp_path_factory)
+    return out, text, read_rrd(out / "demo.rrd")
+
+
+def _subjects(out: Path) -> list[str]:
+    return sorted(p.name for p in (out / "processed").iterdir())
+
+
+def test_demo_prints_the_pooled_table_beside_the_papers(demo_run):
+    out, text, _ = demo_run
+    assert "pooled over 3 sessions" in text
+    assert "paper Table III" in text and "jawlab" in text
+    assert f"rerun {out / 'demo.rrd'}" in text
+    pooled = tables.read_workspace_csv(out / "workspace.csv")
+    for name in _subjects(out):  # the pooled range holds every session's range
+        one = tables.read_workspace_csv(out / "processed" / name / "workspace.csv")
+        assert (pooled.loc["min"] <= one.loc["min"] + 1e-9).all() and (pooled.loc["max"] >= one.loc["max"] - 1e-9).all()
+
+
+def test_every_recording_the_demo_wrote_verifies(demo_run):
+    out, _, _ = demo_run
+    files = sorted(out.rglob("*.rrd"))
+    assert out / "demo.rrd" in files and out / "replay" / "replay.rrd" in files
+    assert len([f for f in files if f.name == "process.rrd"]) == 3
+    for f in files:
+        ok, output = verify(f)
+        assert ok, f"{f}: {output}"
+    assert list(out.rglob(".*.part")) == []
+
+
+def test_demo_rrd_holds_each_session_as_processed(demo_run):
+    out, _, e = demo_run
+    assert timelines(out / "demo.rrd") == {"frame": "sequence", "time": "duration", "sim_time": "duration"}
+    for name in _subjects(out):
+        root = f"/subjects/{name}"
+        markers = tables.read_markers(out / "processed" / name / "markers.parquet")
+        assert e[f"{root}/world/markers"].num_rows == markers.n_frames
+        pose = pd.read_parquet(out / "processed" / name / "jaw_pose.parquet")
+        np.testing.assert_allclose(e[f"{root}/jaw/translation/filtered"].array("Scalars:scalars"),
+                                   pose[["x_mm", "y_mm", "z_mm"]].to_numpy(), rtol=1e-12)
+        session = out / "sessions" / name
+        cams = sorted(p.stem for p in (session / "videos").glob("*.mp4"))
+        assert cams
+        for cam in cams:
+            video = e[f"{root}/world/cameras/{cam}/image/video"]
+            assert bytes(video.static["AssetVideo:blob"][0]) == (session / "videos" / f"{cam}.mp4").read_bytes()
+            assert video.num_rows == markers.n_frames
+            det = e[f"{root}/world/cameras/{cam}/image/detections"]
+            assert det.num_rows == markers.n_frames
+        assert e[f"{root}/world/mandible/mesh/mandible"].static
+
+
+def test_demo_rrd_robot_replays_the_first_subjects_chewing_in_step(demo_run):
+    out, _, e = demo_run
+    table = pd.read_parquet(out / "replay" / "replay.parquet")
+    force = e["/robot/force"]
+    assert force.num_rows == len(table)
+    np.testing.assert_allclose(force.array("Scalars:scalars"), table[["force_ref_n", "force_n"]].to_numpy())
+    t_capture, _ = tables.read_jaw_pose(out / "trajectory" / "jaw_pose.parquet")  # what the robot replayed
+    # on the capture's timeline the robot starts with the chewing it replays
+    assert force.times("time")[0] * 1e-9 == pytest.approx(t_capture[0], abs=1e-6)
+    assert (force.times("time") - force.times("sim_time")).std() < 1  # one constant offset (ns)
+    assert "/workspace/pooled" in e
+
+
+CHILD = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    import pipeline.rerun_log.compose as compose
+    from pipeline import demo
+    logged = compose.log_text
+
+    def log_then_wait(*args, **kwargs):  # demo.rrd's last entity is logged, the file not closed
+        logged(*args, **kwargs)
+        print("logging", flush=True)
+        time.sleep(60)
+
+    compose.log_text = log_then_wait
+    out = Path(sys.argv[1])
+    names = sorted(p.name for p in (out / "processed").iterdir())
+    demo._write_demo_rrd(out / "demo.rrd", [(n, out / "processed" / n) for n in names], out / "replay",
+                         out / "trajectory", "pooled table")
+""")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_demo_interrupted_while_writing_demo_rrd(demo_run, tmp_path, sig):
+    out, _, _ = demo_run
+    copy = tmp_path / "demo"
+    shutil.copytree(out, copy, ignore=shutil.ignore_patterns("sessions"))
+    (copy / "demo.rrd").unlink()  # a first run: absent before, absent after
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(copy)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    try:
+        for line in proc.stdout:
+            if line.strip() == "logging":
+                break
+        assert list(copy.glob(".demo.rrd.*.part"))
+        proc.send_signal(sig)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode != 0
+    assert not (copy / "demo.rrd").exists()
+    if sig != signal.SIGKILL:
+        assert list(copy.glob(".*.part")) == []
+
+
+def test_the_robot_replays_the_longest_stretch_with_a_pose(demo_run):
+    out, text, _ = demo_run
+    import re
+
+    from pipeline.gaps import gap_runs
+
+    name = re.search(r"\[replay of (\S+)'s chewing", text).group(1)
+    t, pose = tables.read_jaw_pose(out / "trajectory" / "jaw_pose.parquet")
+    t_all, pose_all = tables.read_jaw_pose(out / "processed" / name / "jaw_pose.parquet")
+    a = int(np.searchsorted(t_all, t[0]))
+    np.testing.assert_allclose(pose, pose_all[a:a + len(t)], rtol=1e-12)
+    assert np.isfinite(pose).all()
+    for other in _subjects(out):
+        _, p = tables.read_jaw_pose(out / "processed" / other / "jaw_pose.parquet")
+        assert max(b - a for a, b in gap_runs(np.isfinite(p).all(axis=1))) <= len(t)
