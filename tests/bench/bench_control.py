@@ -7,6 +7,9 @@ real-time factor beside a MuJoCo plant stepped from Python with the same PID and
 from __future__ import annotations
 
 import dataclasses
+import os
+import statistics
+import time
 
 import numpy as np
 
@@ -78,6 +81,16 @@ def bench(repeats: int) -> list[Row]:
         peer_fn=lambda: mujoco_closed_loop(robot, settings, peer_scenario, dt=5e-4), peer_count=peer_scenario.duration,
         peer_name="MuJoCo 0.5 ms, PID in Python",
         note="real-time factor; target >= 20. Peer: A's closed-chain MuJoCo model, RK4, same controller"))
+
+    # The same run timed by this process's CPU time: what the figure above is when the shared
+    # machine's other work does not take the core away (wall time counts that too).
+    cpu = []
+    for _ in range(repeats):
+        c0 = time.process_time()
+        simulate(robot, settings, scenario)
+        cpu.append(scenario.duration / (time.process_time() - c0))
+    rows.append(Row("closed loop, fuzzy 10 N scenario, by CPU time", statistics.median(cpu), "sim s / CPU s",
+                    spread=(min(cpu), max(cpu)), note=f"load average {os.getloadavg()[0]:.1f} at the end"))
 
     variants = [scenario, scenario.with_surface(stiffness=700.0), scenario.with_surface(stiffness=1300.0),
                 scenario.with_surface(z=0.1014), scenario.with_surface(z=0.1026)]
