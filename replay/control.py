@@ -5,6 +5,7 @@ Signal flow each control step (one time step dt):
   force sensor F  ──▶ rate of force dF/dt (filtered difference)
   (F_ref - F, dF/dt) ──▶ fuzzy block ──▶ dG/dt ──▶ integrator ──▶ filter gain G      [fuzzy mode only]
   G F_ref - F ──▶ impedance filter (eq. 8, z only) ──▶ offset d of the z reference
+  safety: d capped where the estimated force reaches the guard (force_guard_depth)
   modified reference pose (z_r + s d, other axes as referenced) ──▶ IK ──▶ PID (eq. 7) ──▶ leg forces
 
 The impedance filter is eq. 8 along the surface normal s (+1 when the surface bounds z
@@ -22,8 +23,15 @@ the rules saturate dG/dt, which bounds how fast the force can be driven.
 
 Inputs are normalised by the reference force (error / (s_e F_ref), rate / (s_r F_ref)),
 so one tuning serves every reference force; the scale factors are in data/control.toml
-with the reasoning behind their values. G only integrates while in contact (out of
-contact the force error says nothing about the surface and would wind the gain up).
+with the reasoning behind their values.
+
+When the gain acts (ForceLoop): force tracking engages while the reference is within
+engage_distance of the surface or past it. In contact the fuzzy block drives G; out of
+contact the force error says nothing about the surface (integrating it would wind G up and
+slam the platform into the surface), so G only grows slowly enough to bring the modified
+reference onto the surface at approach_speed (a guarded move: a replayed jaw trajectory
+that just reaches its workspace limit still makes contact). When the reference leaves,
+G relaxes to zero (release_time) and the platform follows its trajectory again.
 """
 
 from __future__ import annotations
