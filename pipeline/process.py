@@ -24,12 +24,12 @@ import pandas as pd
 from capture.markerset import MarkerSet, load_marker_set
 from capture.trajectories import MarkerTrajectories
 
-from . import filters, gaps, jaw, muscles, tables, workspace
+from . import filters, gaps, harmonics, jaw, muscles, tables, workspace
 from .errors import InputError
 from .files import parquet_metadata
 from .paths import DATA_DIR
 from .process_config import ProcessingConfig, load_processing_config
-from .progress import stage
+from .progress import progress, stage
 
 OUTPUT_FILES = ("markers.parquet", "jaw_pose_raw.parquet", "jaw_pose.parquet", "workspace.csv", "muscles.parquet")
 
@@ -57,8 +57,8 @@ class ProcessResult:
     muscle_lengths: np.ndarray            # (F, K) m, from the pose of config.muscle_pose
     muscle_pose: str                      # what the muscle lengths came from, in words
     part_lengths: np.ndarray              # (F, P) m, each part of each muscle (the lines drawn)
-    fits: list[muscles.CycleFit]          # per muscle, a harmonic series per chewing cycle
-    global_fits: list[muscles.HarmonicFit]  # per muscle, one series at the chewing frequency
+    fits: list[harmonics.CycleFit]          # per muscle, a harmonic series per chewing cycle
+    global_fits: list[harmonics.HarmonicFit]  # per muscle, one series at the chewing frequency
     changes: list[dict]
     dropped: np.ndarray | None = None     # (F, M) samples dropped as at odds with their body's shape
     missing: list[tuple[float, float, int]] = field(default_factory=list)
@@ -146,15 +146,15 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
     Rm, tm = jaw.pose_to_transform(muscle_pose, marker_set.reference_point)
     part_lengths = muscles.part_lengths(muscle_set, tm, Rm)
     lengths = part_lengths @ muscle_set.members.T
-    bounds = muscles.cycle_bounds(np.where(rest, 0.0, -muscle_pose[:, 2]), config.cycle_threshold)
-    fits = [muscles.fit_cycles(time_s, lengths[:, k], bounds, config.harmonics) for k in range(lengths.shape[1])]
-    global_fits = [muscles.fit_harmonics(time_s[~rest], lengths[~rest, k], chewing, config.harmonics)
+    bounds = harmonics.cycle_bounds(np.where(rest, 0.0, -muscle_pose[:, 2]), config.cycle_threshold)
+    fits = [harmonics.fit_cycles(time_s, lengths[:, k], bounds, config.harmonics) for k in range(lengths.shape[1])]
+    global_fits = [harmonics.fit_harmonics(time_s[~rest], lengths[~rest, k], chewing, config.harmonics)
                    for k in range(lengths.shape[1])]
     changes = muscles.length_changes(muscle_set.muscle_names, lengths)
     return ProcessResult(source, marker_set, markers, filled, templates, poses, time_s, pose_raw, pose, rest,
                          (float(start), float(duration)),
-                         rate, chewing, description, table, muscle_set, lengths, muscle_source, part_lengths, fits, global_fits, changes,
-                         dropped, missing, warnings)
+                         rate, chewing, description, table, muscle_set, lengths, muscle_source, part_lengths, fits,
+                         global_fits, changes, dropped, missing, warnings)
 
 
 # --- writing -----------------------------------------------------------------------------------
@@ -258,10 +258,10 @@ def c3d_markers(path: Path, marker_set: MarkerSet, config: ProcessingConfig) -> 
     return read_c3d(path, mapping, required=marker_set.names)
 
 
-def session_markers(folder: Path, marker_set_path: Path | None = None):
+def session_markers(folder: Path):
     """A session folder's reconstructed markers, the session, and the labelled 2D detections
     (F, C, M, 2) they came from (shown in process.rrd). Calibrates first when the folder has
-    no cameras.toml."""
+    no calibration/cameras.toml (and writes it there, as `jawlab calibrate` would)."""
     from capture.reconstruct import reconstruct_views
 
     from .session import load_session
@@ -274,7 +274,7 @@ def session_markers(folder: Path, marker_set_path: Path | None = None):
         calibrate(session)
         session = load_session(folder)
     stage(f"{folder}: reconstructing markers")
-    views = reconstruct_views(session)
+    views = reconstruct_views(session, progress=progress)
     return views.trajectories, session, views.pixels
 
 

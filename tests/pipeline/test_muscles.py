@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline import muscles
+from pipeline import harmonics, muscles
 from pipeline.errors import InputError
 
 # ../shared/data/jaw-model/README.md: left-side straight-line rest lengths (mm).
@@ -93,7 +93,7 @@ def test_harmonic_fit_recovers_a_known_series():
     f0 = 1.23
     y = 0.05 + 0.004 * np.cos(2 * np.pi * f0 * t + 0.3) + 0.001 * np.sin(2 * np.pi * 3 * f0 * t)
     noisy = y + np.random.default_rng(0).normal(0, 1e-5, t.shape)
-    fit = muscles.fit_harmonics(t, noisy, f0 * 1.04, harmonics=4)  # a 4 % off starting frequency
+    fit = harmonics.fit_harmonics(t, noisy, f0 * 1.04, harmonics=4)  # a 4 % off starting frequency
     assert fit.frequency_hz == pytest.approx(f0, rel=1e-4)
     assert fit.r2 > 0.999
     assert np.abs(fit(t) - y).max() < 1e-5
@@ -136,21 +136,21 @@ def _cycles_with_pauses(rate=100.0, seed=0):
 
 def test_cycles_are_cut_in_the_pauses_and_fitted_each_with_its_own_period():
     t, opening, starts = _cycles_with_pauses()
-    bounds = muscles.cycle_bounds(opening)
+    bounds = harmonics.cycle_bounds(opening)
     assert len(bounds) == len(starts) + 1
     # Every cut lies in a pause (mouth closed) and at most one cut per cycle.
     assert np.all(opening[bounds[:-1]] == 0.0)
     assert np.all(np.abs(t[bounds[:-1]] - starts) < 0.85 * 0.25)
     length = 0.05 + 0.004 * opening + 0.001 * opening ** 2
-    fit = muscles.fit_cycles(t, length, bounds, harmonics=6)
+    fit = harmonics.fit_cycles(t, length, bounds, harmonics=6)
     assert fit.r2 > 0.99 and len(fit.starts_s) == len(starts)
     inside = np.isfinite(fit(t))
     assert np.sqrt(np.mean((fit(t)[inside] - length[inside]) ** 2)) < 0.05 * 0.004
     # One series at the mean frequency drifts out of phase over cycles of varying length.
-    single = muscles.fit_harmonics(t[t >= 1.0], length[t >= 1.0], 1 / 0.85, harmonics=6)
+    single = harmonics.fit_harmonics(t[t >= 1.0], length[t >= 1.0], 1 / 0.85, harmonics=6)
     assert single.r2 < fit.r2
 
 
 def test_no_chewing_gives_no_cycles():
-    assert muscles.cycle_bounds(np.zeros(100)).size == 0
-    assert muscles.cycle_bounds(np.full(100, np.nan)).size == 0
+    assert harmonics.cycle_bounds(np.zeros(100)).size == 0
+    assert harmonics.cycle_bounds(np.full(100, np.nan)).size == 0
