@@ -10,14 +10,16 @@ PATH). Grey frames go straight into the luma plane of full-range yuv420p (no
 colour conversion, no 16-235 requantisation), chroma planes constant.
 
 Why these settings (measured on 720p frames of 8 px-radius markers on a noisy,
-unevenly lit background, intensity-weighted centroids before vs after a round
-trip; tests/capture/test_video.py checks the shift stays below 0.1 px RMS):
-AV1 preset 10, CRF 20 shifted marker centres by 0.03 px RMS (0.14 px max),
-encoded at 150-400 frames/s in 0.2 MB per 150 frames; H.264 veryfast CRF 18
-shifted them by 0.04 px RMS at ~190 frames/s; CRF <= 14 keeps the sensor noise
-and costs 50-100x the bytes for a 0.01 px gain. At 0.5 m and f = 1400 px,
-0.03 px is 0.01 mm: negligible beside the 0.2 mm 3D target. The encoders
-smooth the sensor noise, as the compressing firmware of real cameras does.
+unevenly lit background, intensity-weighted centroids before vs after a round trip;
+tests/capture/test_video.py checks the shift stays below 0.1 px RMS): AV1 (SVT-AV1
+preset 11, CRF 20) shifted marker centres by 0.03 px RMS (0.15 px max) at 300-430
+encoded frames/s, 0.2 MB per 150 frames; preset 10 gave the same shift 20-30 % slower.
+H.264 (x264 veryfast, CRF 18) shifted them by 0.04 px RMS. CRF <= 14, or turning off
+SVT's temporal filter, keeps the sensor noise and costs 10-100x the bytes and time for
+a 0.01 px gain. At 0.5 m and f = 1400 px, 0.03 px is 0.01 mm: negligible beside the
+0.2 mm 3D target. The encoders smooth the sensor noise, as the compressing firmware of
+real cameras does. AV1 is the default because Rerun's native viewer decodes it
+without ffmpeg.
 """
 
 from __future__ import annotations

@@ -49,6 +49,13 @@ def test_synth_writes_the_layout(rendered_session):
                                          "cameras.toml", "face.toml"))}
     assert {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()} == expected
     assert not any(p.name.startswith(".") for p in folder.parent.iterdir())  # no temporary left
+    F = rendered_session.truth.visible.shape[0]
+    for n in names:  # the videos decode back as rendered
+        info = probe(folder / "videos" / f"{n}.mp4")
+        assert (info.n_frames, info.rate_hz, info.width, info.height, info.codec) == (F, 100.0, 1280, 720, "av1")
+        board = probe(folder / "calibration" / f"{n}.mp4")
+        assert (board.n_frames, board.rate_hz, board.width, board.height) == (24, 10.0, 1280, 720)
+        assert sum(1 for _ in read_frames(folder / "calibration" / f"{n}.mp4")) == 24
 
 
 def test_calibrate_command(session_copy, capsys):
