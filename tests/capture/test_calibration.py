@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from capture.calibration import (Board, calibrate_intrinsics, calibrate_rig, find_board, find_board_in_frames,
-                                 levenberg_marquardt)
+from capture.bundle_adjust import levenberg_marquardt
+from capture.calibration import Board, calibrate_intrinsics, calibrate_rig, find_board, find_board_in_frames
 from capture.errors import InputError
 from capture.video import read_frames
 
