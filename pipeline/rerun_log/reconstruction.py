@@ -2,9 +2,10 @@
 six DOF (raw and filtered) over time, the workspace as a box and as a table.
 
 Entities (under `root`):
-  world/skull, world/mandible        Transform3D per frame: the body's anatomical frame in the world
+  world/skull, world/mandible        Transform3D per frame with a pose: the body's anatomical frame in the world
   world/<body>/axes                  TransformAxes3D (static)
-  world/<body>/mesh/<name>           Mesh3D (static, body coordinates): moves with the transform
+  world/<body>/mesh/<name>           Mesh3D (static, body coordinates): moves with the transform; its
+                                     colour (albedo) over time says whether the body has a pose
   world/skull/workspace              Boxes3D (static): the reference point's range, skull frame
   world/skull/reference_path         LineStrips3D (static): the reference point's path, skull frame
   world/skull/reference_point        Points3D per frame: where the reference point is now
@@ -33,38 +34,54 @@ DOF = TRANSLATION + ROTATION
 AXIS_COLORS = ((220, 50, 50), (50, 170, 50), (50, 90, 220))
 
 
+def pose_valid(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """(F,) True where a body has a pose (R (F, 3, 3) and t (F, 3) finite)."""
+    return np.isfinite(rotation).all(axis=(1, 2)) & np.isfinite(translation).all(axis=1)
+
+
 def log_body_pose(rec: rr.RecordingStream, body: str, rotation: np.ndarray, translation: np.ndarray,
                   frames: np.ndarray, time_s: np.ndarray, root: str = "/") -> None:
     """A body's pose per frame: R (F, 3, 3), t (F, 3) mapping body coordinates to the world.
 
-    A frame with no pose (NaN) collapses the body to a point (scale 0), so it
-    vanishes instead of being drawn where it was last seen.
+    Frames with no pose (NaN) get no row: the body stays where it was last seen, and
+    `log_meshes` (given the same validity) tints its meshes there, so the gap shows.
     """
     rotation = np.asarray(rotation, dtype=float)
     translation = np.asarray(translation, dtype=float)
-    ok = np.isfinite(rotation).all(axis=(1, 2)) & np.isfinite(translation).all(axis=1)
-    rotation = np.where(ok[:, None, None], rotation, np.eye(3))
-    translation = np.where(ok[:, None], translation, 0.0)
-    columns = {"translation": translation, "quaternion": Rotation.from_matrix(rotation).as_quat()}  # xyzw
-    if not ok.all():
-        columns["scale"] = np.where(ok[:, None], 1.0, 0.0) * np.ones((1, 3))
+    ok = pose_valid(rotation, translation)
+    frames, time_s = np.asarray(frames)[ok], np.asarray(time_s)[ok]
     rec.send_columns(entity(root, "world", body), indexes=capture_indexes(frames, time_s),
-                     columns=rr.Transform3D.columns(**columns))
+                     columns=rr.Transform3D.columns(translation=translation[ok],
+                                                    quaternion=Rotation.from_matrix(rotation[ok]).as_quat()))
     rec.log(entity(root, "world", body, "axes"), rr.TransformAxes3D(0.03), static=True)
 
 
+LOST_COLOR = (255, 90, 90)
+LOST_ALPHA = 110
+
+
 def log_meshes(rec: rr.RecordingStream, body: str, meshes: Sequence[Mesh], root: str = "/",
-               color: Sequence[int] = BONE_COLOR) -> None:
-    """A body's display meshes, static, in its own coordinates (they move with the body's transform)."""
+               color: Sequence[int] = BONE_COLOR, valid: np.ndarray | None = None,
+               frames: np.ndarray | None = None, time_s: np.ndarray | None = None) -> None:
+    """A body's display meshes, static, in its own coordinates (they move with the body's transform).
+
+    With `valid` (F,) and the frames' `frames` / `time_s`, the colour follows it: bone where
+    the body has a pose, translucent red where it has none (drawn at its last pose). Only
+    the frames where it changes get a row.
+    """
     for mesh in meshes:
-        rec.log(
-            entity(root, "world", body, "mesh", mesh.name.removesuffix(".obj")),
-            rr.Mesh3D(vertex_positions=mesh.vertices.astype(np.float32),
-                      triangle_indices=mesh.triangles.astype(np.uint32),
-                      vertex_normals=mesh.vertex_normals().astype(np.float32),
-                      albedo_factor=rgb(color, 255)),
-            static=True,
-        )
+        path = entity(root, "world", body, "mesh", mesh.name.removesuffix(".obj"))
+        rec.log(path, rr.Mesh3D(vertex_positions=mesh.vertices.astype(np.float32),
+                                triangle_indices=mesh.triangles.astype(np.uint32),
+                                vertex_normals=mesh.vertex_normals().astype(np.float32)), static=True)
+        if valid is None:
+            rec.log(path, rr.Mesh3D.from_fields(albedo_factor=rgb(color, 255)), static=True)
+            continue
+        valid = np.asarray(valid, dtype=bool)
+        change = np.flatnonzero(np.r_[True, valid[1:] != valid[:-1]])
+        colors = np.array([rgb(color, 255) if valid[k] else rgb(LOST_COLOR, LOST_ALPHA) for k in change])
+        rec.send_columns(path, indexes=capture_indexes(np.asarray(frames)[change], np.asarray(time_s)[change]),
+                         columns=rr.Mesh3D.columns(albedo_factor=colors))
 
 
 def log_jaw_pose(rec: rr.RecordingStream, raw: pd.DataFrame | None, filtered: pd.DataFrame | None,

@@ -95,10 +95,11 @@ def log_session(rec: rr.RecordingStream, s: SessionLog, root: str = "/") -> None
                 cap.log_detections(rec, camera.name, s.markers.names, s.pixels[:, c], frames, t,
                                    [s.bodies.get(n, "") for n in s.markers.names], root)
     cap.log_markers(rec, s.markers, s.bodies, frames, root)
-    recon.log_body_pose(rec, "skull", s.skull_R, s.skull_t, frames, t, root)
-    recon.log_body_pose(rec, "mandible", s.mandible_R, s.mandible_t, frames, t, root)
-    for body, meshes in load_body_meshes().items():
-        recon.log_meshes(rec, body, meshes, root)
+    poses = {"skull": (s.skull_R, s.skull_t), "mandible": (s.mandible_R, s.mandible_t)}
+    meshes = load_body_meshes()
+    for body, (R, tr) in poses.items():
+        recon.log_body_pose(rec, body, R, tr, frames, t, root)
+        recon.log_meshes(rec, body, meshes[body], root, valid=recon.pose_valid(R, tr), frames=frames, time_s=t)
     recon.log_jaw_pose(rec, s.jaw_raw, s.jaw_filtered, _frames_of(s.jaw_raw, t), root)
     recon.log_reference_point(rec, s.reference_point, s.jaw_filtered, _frames_of(s.jaw_filtered, t), root)
     recon.log_workspace(rec, s.workspace, s.reference_point, title=f"Workspace {s.name}", root=root)

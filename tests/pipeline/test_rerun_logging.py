@@ -119,8 +119,10 @@ def session(tmp_path_factory, data_dir):
         cap.log_markers(rec, markers, dict(zip(ms.names, ms.bodies)))
         recon.log_body_pose(rec, "skull", Rs_logged, ts, frames_idx, t)
         recon.log_body_pose(rec, "mandible", Rm, tm, frames_idx, t)
-        for body, meshes in load_body_meshes().items():
-            recon.log_meshes(rec, body, meshes)
+        meshes = load_body_meshes()
+        recon.log_meshes(rec, "skull", meshes["skull"], valid=recon.pose_valid(Rs_logged, ts), frames=frames_idx,
+                         time_s=t)
+        recon.log_meshes(rec, "mandible", meshes["mandible"])
         recon.log_jaw_pose(rec, raw, filtered, frames_idx)
         recon.log_reference_point(rec, ms.reference_point, filtered, frames_idx)
         recon.log_workspace(rec, workspace, ms.reference_point)
@@ -198,14 +200,19 @@ def test_bodies_move_and_carry_their_meshes(session):
     e = session["entities"]
     for body, R, t in (("skull", session["Rs"], session["ts"]), ("mandible", session["Rm"], session["tm"])):
         tf = e[f"/world/{body}"]
-        assert tf.num_rows == F
-        mats = Rotation.from_quat(np.array(tf.column("Transform3D:quaternion")).reshape(F, 4)).as_matrix()
-        trans = np.array(tf.column("Transform3D:translation")).reshape(F, 3)
-        ok = slice(None) if body == "mandible" else np.r_[0:20, 23:F]
-        np.testing.assert_allclose(mats[ok], R[ok], atol=1e-6)
-        np.testing.assert_allclose(trans[ok], t[ok], **F32)
-    scale = np.array(e["/world/skull"].column("Transform3D:scale")).reshape(F, 3)
-    assert (scale[20:23] == 0).all() and (scale[:20] == 1).all()  # lost frames: the skull vanishes
+        ok = np.arange(F) if body == "mandible" else np.r_[0:20, 23:F]  # the skull lost for 3 frames
+        assert tf.num_rows == len(ok)
+        np.testing.assert_array_equal(tf.times("frame"), ok)
+        mats = Rotation.from_quat(np.array(tf.column("Transform3D:quaternion")).reshape(-1, 4)).as_matrix()
+        trans = np.array(tf.column("Transform3D:translation")).reshape(-1, 3)
+        np.testing.assert_allclose(mats, R[ok], atol=1e-6)
+        np.testing.assert_allclose(trans, t[ok], **F32)
+    # where the skull has no pose its meshes turn translucent red, and back to bone after
+    tint = e["/world/skull/mesh/cranium"]
+    np.testing.assert_array_equal(tint.times("frame"), [0, 20, 23])
+    alpha = np.array(tint.column("Mesh3D:albedo_factor")).ravel() & 0xFF
+    assert alpha.tolist() == [255, recon.LOST_ALPHA, 255]
+    assert e["/world/mandible/mesh/mandible"].static["Mesh3D:albedo_factor"]
     mesh = e["/world/mandible/mesh/mandible"].static
     source = load_obj(MESH_DIR / "mandible.obj")
     np.testing.assert_allclose(mesh["Mesh3D:vertex_positions"], source.vertices, **F32)

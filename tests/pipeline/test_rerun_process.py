@@ -98,10 +98,11 @@ def test_bones_are_placed_where_the_head_truly_is(processed, written):
     skull = e["/world/skull"]
     R = Rotation.from_quat(np.array(skull.column("Transform3D:quaternion")).reshape(-1, 4)).as_matrix()
     t = np.array(skull.column("Transform3D:translation")).reshape(-1, 3)
-    ok = np.isfinite(R).all(axis=(1, 2))
-    angle = np.degrees(np.arccos(np.clip((np.einsum("fij,fij->f", R[ok], s.skull_R[ok]) - 1) / 2, -1, 1)))
+    ok = skull.times("frame")  # the frames with a skull pose
+    assert len(ok) > 0.9 * len(s.time_s)
+    angle = np.degrees(np.arccos(np.clip((np.einsum("fij,fij->f", R, s.skull_R[ok]) - 1) / 2, -1, 1)))
     assert angle.max() < 1.0  # markers placed 1 mm off nominal: the frame is off by a fraction of a degree
-    assert np.abs(t[ok] - s.skull_t[ok]).max() < 3e-3
+    assert np.abs(t - s.skull_t[ok]).max() < 3e-3
 
 
 CHILD = textwrap.dedent("""

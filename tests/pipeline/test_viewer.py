@@ -220,6 +220,16 @@ def video_check(video: Path, seconds: float, other: float):
 JAW_COLOURS = [(220, 50, 50), (50, 170, 50), (50, 90, 220)]
 
 
+def viewer_complaints(client) -> list[str]:
+    """Warnings and errors the viewer logged, and what its views failed to show (the software
+    rasterizer's notice aside): an invalid transform or undecodable video shows up here."""
+    logs = [f"{e.level}: {e.message[:200]}" for e in client.get_logs()
+            if e.level.upper() in ("WARN", "WARNING", "ERROR") and "rasterizer" not in e.message.lower()
+            and "not found for screenshot" not in e.message]  # our probing of views on hidden tabs
+    reports = [f"view {v.name}: {v.reports}" for v in client.get_state().views if v.reports]
+    return logs + reports
+
+
 def test_viewer_draws_3d_series_and_video(viewer, small_recording):
     path, video = small_recording
     open_and_wait(viewer, path)
@@ -229,6 +239,7 @@ def test_viewer_draws_3d_series_and_video(viewer, small_recording):
         "camera cam0": video_check(video, 1.0, 0.0),
     })
     assert not failures, failures
+    assert viewer_complaints(viewer) == []
     # The checks can fail: the frame of another time is told apart from the one shown.
     wrong = check_views(viewer, "time", 1.0, {"camera cam0": video_check(video, 0.0, 1.0)}, tries=1)
     assert "camera cam0" in wrong
@@ -313,3 +324,4 @@ def test_viewer_renders_the_demo_in_the_middle_of_the_recording(viewer, tmp_path
         "contact force (N)": series_check([(230, 60, 50)]),
     })
     assert not failures, failures
+    assert viewer_complaints(viewer) == []
