@@ -20,6 +20,11 @@ So the fits use the subject's real marker geometry, the anatomical frame is the 
 match of the nominal layout (its error is the markers' placement error averaged over
 all of them, reported as `anatomy_rms_m`), and at rest {M} = {H} exactly: the jaw pose
 is zero there by construction, not by subtracting a measured rest pose.
+That frame error is the limit of this method: it tilts the rotation axis, so rx and rz
+pick up about (frame tilt x ry). With 1.5 mm placement error per axis the tilt is about
+1 deg, which costs up to ~0.1 deg in rx and rz at 12 deg of opening. Where a lab has
+measured where the markers sit on the subject (digitised against anatomical landmarks),
+those positions belong in the session's marker set, and the frame is then exact.
 
 Jaw pose. With {H} and {M} fitted in the world every frame (R_H, t_H), (R_M, t_M), the
 mandible in the skull frame is R = R_H^T R_M, t = R_H^T (t_M - t_H). The pose reported

@@ -189,6 +189,10 @@ def write_results(result: ProcessResult, out_dir: str | Path) -> list[Path]:
         "source": result.source, "marker_set": json.dumps(list(result.marker_set.names)),
         "rest_s": json.dumps(list(result.rest_s)),  # (start, duration): reused when this file is processed again
         "gaps": json.dumps(result.filled.summary()),
+        "dropped": json.dumps({n: int(c) for n, c in zip(result.marker_set.names, result.dropped.sum(axis=0)) if c}
+                              if result.dropped is not None else {}),
+        "note": "positions as reconstructed or read (NaN where not seen); the jaw pose used them after "
+                "dropping those at odds with their body's shape ('dropped', frames per marker) and filling gaps",
     })
     tables.write_jaw_pose(paths[1], result.time_s, result.pose_raw, _pose_metadata(result, False))
     tables.write_jaw_pose(paths[2], result.time_s, result.pose, _pose_metadata(result, True))
