@@ -22,7 +22,8 @@ all of them, reported as `anatomy_rms_m`), and at rest {M} = {H} exactly: the ja
 is zero there by construction, not by subtracting a measured rest pose.
 That frame error is the limit of this method: it tilts the rotation axis, so rx and rz
 pick up about (frame tilt x ry). With 1.5 mm placement error per axis the tilt is about
-1 deg, which costs up to ~0.1 deg in rx and rz at 12 deg of opening. Where a lab has
+1 deg: over 20 random placements with exact markers and 11 deg of opening, the RMS error
+of rx was 0.075 deg on average and up to 0.14 deg. Where a lab has
 measured where the markers sit on the subject (digitised against anatomical landmarks),
 those positions belong in the session's marker set, and the frame is then exact.
 
