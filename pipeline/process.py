@@ -235,7 +235,10 @@ def report_lines(result: ProcessResult) -> list[str]:
     lines.append(f"chewing frequency found in the data: {result.chewing_hz:.2f} Hz")
     lines.append(f"smoothing: {result.filter_description}")
     lines += [f"warning: {w}" for w in result.warnings]
-    lines.append(workspace.format_table(result.workspace, "Jaw workspace (smoothed pose)"))
+    lines.append(workspace.format_table(result.workspace, "Jaw workspace (smoothed pose; workspace.csv)"))
+    if result.warnings:  # the smoothing flattened the chewing: show what it removed
+        lines.append(workspace.format_table(workspace.workspace(result.pose_raw), "Jaw workspace of the raw pose, "
+                                            "for comparison (not written)"))
     n_cycles = len(result.fits[0].starts_s) if result.fits else 0
     lines.append(f"muscle lengths, a {result.fits[0].harmonics if result.fits else 0}-harmonic series per chewing "
                  f"cycle ({n_cycles} cycles), beside one series at {result.chewing_hz:.3f} Hz:")
