@@ -299,7 +299,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     sigma = inverse_dynamics(robot, p, R, V, V) / Ig if Ig > 0 else np.zeros((B, 6))
 
     # Each step's arrays are new objects, so the records keep references and stack at the end.
-    rec_p, rec_R, rec_len, rec_f, rec_F, rec_G, rec_d, rec_held = [], [], [], [], [], [], [], []
+    rec_p, rec_R, rec_len, rec_pid, rec_F, rec_G, rec_d, rec_held = [], [], [], [], [], [], [], []
     stroke_limited = np.zeros((B, S), dtype=bool)
     eye6 = np.eye(6)
     K_step = Minv = c = None
@@ -348,19 +348,12 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
             ldot_ref = np.where(clamped, 0.0, ldot_ref)
             stroke_limited[:, m] = clamped.any(axis=1)
 
-        # The contact wrench on the platform: a force along z at the contact point.
-        w = np.zeros((B, 6))
-        w[:, 2] = wz
-        if has_point:
-            w[:, 3] = offset_c[:, 1] * w[:, 2]
-            w[:, 4] = -offset_c[:, 0] * w[:, 2]
-
-        # The record of sample n: the state at t_n and the PID forces (eq. 7) there.
-        f_now = Pg * (l_prev - length) + Dg * (ldot_prev - ldot) + Ig * sigma
+        # The record of sample n: the state at t_n, and what the PID forces (eq. 7) there are
+        # made of (computed for all samples at once after the loop).
         rec_p.append(p)
         rec_R.append(R)
         rec_len.append(length)
-        rec_f.append(f_now)
+        rec_pid.append((l_prev, ldot_prev, ldot, sigma))
         rec_F.append(Fs)
         rec_G.append([loop.gain for loop in loops])
         rec_d.append(d_now)
@@ -386,19 +379,28 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
             Minv = np.linalg.inv(mass_matrix(robot, p, R))
             c = bias_forces(robot, p, R, V)
             K_step = Minv if explicit else np.linalg.inv(eye6 + dt * (Minv @ JT @ ((Dg + dt * Pg) * J))) @ Minv
+        err = l_ref - length
         if explicit:
-            f = f_now
+            f = Pg * (l_prev - length) + Dg * (ldot_prev - ldot) + Ig * sigma
         else:
-            f = Pg * (l_ref - length) + Dg * (ldot_ref - ldot) + Ig * sigma - (dt * Pg) * ldot
-        g = (JT @ f[..., None])[..., 0]
-        V = V + (K_step @ (dt * (g + w - c))[..., None])[..., 0]
-        sigma = sigma + dt * (l_ref - length)
+            f = Pg * err + Dg * ldot_ref - (Dg + dt * Pg) * ldot + Ig * sigma
+        g = (JT @ f[..., None])[..., 0] - c
+        # The contact wrench on the platform: a force along z at the contact point.
+        g[:, 2] += wz
+        if has_point:
+            fz = np.asarray(wz)
+            g[:, 3] += offset_c[:, 1] * fz
+            g[:, 4] -= offset_c[:, 0] * fz
+        V = V + (K_step @ (dt * g)[..., None])[..., 0]
+        sigma = sigma + dt * err
         p = p + dt * V[:, :3]
         R = _rotate(dt * V[:, 3:]) @ R
         l_prev, ldot_prev = l_ref, ldot_ref
 
-    rec = {"p": np.stack(rec_p, axis=1), "R": np.stack(rec_R, axis=1), "lengths": np.stack(rec_len, axis=1),
-           "forces": np.stack(rec_f, axis=1), "force": np.array(rec_F).T, "gain": np.array(rec_G).T,
+    l_at, ldot_ref_at, ldot_at, sigma_at = (np.stack(x, axis=1) for x in zip(*rec_pid))
+    lengths = np.stack(rec_len, axis=1)
+    rec = {"p": np.stack(rec_p, axis=1), "R": np.stack(rec_R, axis=1), "lengths": lengths,
+           "forces": Pg * (l_at - lengths) + Dg * (ldot_ref_at - ldot_at) + Ig * sigma_at, "force": np.array(rec_F).T, "gain": np.array(rec_G).T,
            "offset": np.array(rec_d).T, "force_limited": np.array(rec_held).T, "stroke_limited": stroke_limited}
     pose_mod = ref_pose.copy()
     pose_mod[:, :, 2] += side[:, None] * rec["offset"]

@@ -27,8 +27,8 @@ from tests.replay.mujoco_model import MujocoRobot
 
 def mujoco_closed_loop(robot: Robot, settings: ControlSettings, scenario: Scenario, dt: float = 5e-4,
                        integrator: str = "RK4") -> dict:
-    """Run `scenario` with MuJoCo as the plant at step dt. Returns time, force, pose z, and
-    wall_seconds (the loop only)."""
+    """Run `scenario` with MuJoCo as the plant at step dt. Returns time (N,), force (N,), the
+    platform's z (N,) and R (N, 3, 3), and wall_seconds (the loop only)."""
     mj = MujocoRobot(robot, timestep=dt, integrator=integrator)
     m, d = mj.model, mj.data
     ref = motion_reference(robot, scenario, dt)
@@ -48,6 +48,7 @@ def mujoco_closed_loop(robot: Robot, settings: ControlSettings, scenario: Scenar
     n_steps = len(ref.time)
     out_F = np.empty(n_steps)
     out_z = np.empty(n_steps)
+    out_R = np.empty((n_steps, 3, 3))
     body = mj.platform_body
     t0 = time.perf_counter()
     for n in range(n_steps):
@@ -73,6 +74,7 @@ def mujoco_closed_loop(robot: Robot, settings: ControlSettings, scenario: Scenar
         d.xfrc_applied[body, 3:] = np.cross(point - d.xipos[body], f)
         out_F[n] = F
         out_z[n] = p[2]
+        out_R[n] = R
         mujoco.mj_step(m, d)
     wall = time.perf_counter() - t0
-    return {"time": ref.time, "force": out_F, "z": out_z, "wall_seconds": wall}
+    return {"time": ref.time, "force": out_F, "z": out_z, "R": out_R, "wall_seconds": wall}

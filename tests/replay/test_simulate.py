@@ -10,6 +10,7 @@ import warnings
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from replay.control import load_control
 from replay.errors import InputError
@@ -146,15 +147,26 @@ def test_the_step_matches_explicit_rk4_at_a_fine_step(robot, settings, data_dir)
     assert _max_force_difference(same, fine.time, fine.force) <= 0.001 * s.force_ref
 
 
-def test_the_closed_loop_matches_mujoco_as_the_plant(robot, settings, data_dir):
+@pytest.mark.parametrize("point", [(0.0, 0.0, 0.0), (0.03, -0.02, 0.01)])
+def test_the_closed_loop_matches_mujoco_as_the_plant(robot, settings, data_dir, point):
+    # An off-centre contact point puts a moment on the platform (MuJoCo applies it about the
+    # platform's COM, independently of our wrench about the origin) and tilts it a little.
     from tests.replay.mujoco_loop import mujoco_closed_loop
 
-    s = dataclasses.replace(scenario(data_dir, "fuzzy-10N"), duration=1.0, final_window=0.1, transient=0.0)
+    s = dataclasses.replace(scenario(data_dir, "fuzzy-10N"), duration=1.0, final_window=0.1, transient=0.0,
+                            contact_point=np.array(point))
+    s = s.with_surface()
     peer = mujoco_closed_loop(robot, settings, s, dt=5e-4)
     ours = simulate(robot, settings, s)[0]
     assert _max_force_difference(ours, peer["time"], peer["force"]) <= 0.015 * s.force_ref
-    # and the peer settles where ours does
+    # and the peer settles where ours does, force and tilt (MuJoCo tilts ~4 % more: its soft
+    # closure constraints add compliance; ours is the same at 0.5 ms with M, c every step)
     assert peer["force"][-1] == pytest.approx(ours.force[-1], abs=0.01)
+    tilt_peer = np.degrees(Rotation.from_matrix(peer["R"][-1]).as_euler("xyz")[:2])
+    tilt_ours = np.degrees(ours.pose[-1, 3:5])
+    np.testing.assert_allclose(tilt_ours, tilt_peer, atol=0.1 * max(np.abs(tilt_peer).max(), 1e-3))
+    if any(point):
+        assert np.abs(tilt_peer).max() > 0.02  # the moment does tilt it (degrees)
 
 
 def test_an_explicit_step_is_unstable_at_the_chosen_step(robot, settings, data_dir):
