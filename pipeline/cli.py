@@ -62,6 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("view", help="open a Rerun recording in the viewer")
     p.add_argument("file", type=Path, help=".rrd file")
+    p.add_argument("--screenshot", type=Path, default=None,
+                   help="render off-screen (no display needed) and save a PNG here instead of opening a window")
+    p.add_argument("--time", type=float, default=None,
+                   help="with --screenshot: seconds on the recording's time axis (default: its middle)")
     return parser
 
 

@@ -70,6 +70,10 @@ def check_recording(path: Path) -> None:
 def run(args) -> int:
     path = Path(args.file)
     check_recording(path)
+    if getattr(args, "screenshot", None) is not None:
+        seconds = screenshot(path, Path(args.screenshot), getattr(args, "time", None))
+        print(f"Rendered {path} at {seconds:.3f} s into {args.screenshot}")
+        return 0
     exe = viewer_executable()
     if exe is None:
         raise InputError("the Rerun viewer is not installed (pip install rerun-sdk)")
@@ -78,8 +82,7 @@ def run(args) -> int:
             f"No display here (DISPLAY / WAYLAND_DISPLAY unset), so no viewer window can open.\n"
             f"Copy {path} to a machine with a display and run `rerun {path.name}` there "
             f"(pip install rerun-sdk==0.41.*), or open it in the web viewer at https://rerun.io/viewer.\n"
-            f"A screenshot without a display: rerun {path} --headless --bind 127.0.0.1 "
-            f"--screenshot-to shot.png --window-size 1280x720"
+            f"A screenshot without a display: jawlab view {path} --screenshot shot.png [--time SECONDS]"
         )
         return 0
     # The viewer runs on its own; this command returns once it has started.
@@ -142,3 +145,62 @@ def headless_viewer(timeout_s: float = 30.0, window_size: str = "1280x720") -> I
             proc.kill()
             proc.wait()
         log.close()
+
+
+def open_and_wait(client, path: Path, timeout_s: float = 60.0):
+    """Open `path` in a ViewerClient and wait until it is loaded and shown; its state."""
+    opened = set(client.open(str(Path(path).resolve())).store_ids)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        state = client.get_state()
+        if not state.loading and state.views and state.active_recording in opened:
+            return state
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the viewer still loads {path} after {timeout_s} s: {state.loading}")
+        time.sleep(0.1)
+
+
+def _same_picture(a: bytes, b: bytes) -> bool:
+    """Two PNG screenshots that differ by less than half a grey level on average."""
+    import cv2
+    import numpy as np
+
+    x = cv2.imdecode(np.frombuffer(a, np.uint8), cv2.IMREAD_GRAYSCALE)
+    y = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_GRAYSCALE)
+    return x is not None and y is not None and x.shape == y.shape and float(cv2.absdiff(x, y).mean()) < 0.5
+
+
+def screenshot(path: Path, png: Path, seconds: float | None = None, settle_s: float = 1.0) -> float:
+    """Render `path` off-screen with the real viewer and save its window as `png`.
+
+    The time cursor goes to `seconds` on the recording's first duration timeline (the
+    capture's `time`, else `sim_time`), by default its middle. The viewer decodes video
+    and fetches data in the background, so the window is captured once two screenshots
+    `settle_s` apart agree (or after four). Returns the time shown (s).
+    """
+    reason = software_vulkan()
+    if reason:
+        raise InputError(f"cannot render {path} here: {reason}")
+    with headless_viewer() as client:
+        state = open_and_wait(client, path)
+        timelines = {t.name: t for t in state.recordings[0].timelines}
+        name = next((n for n in ("time", "sim_time") if n in timelines),
+                    next((n for n, t in timelines.items() if t.time_type == "duration"), None))
+        if name is not None:
+            t = timelines[name]
+            if seconds is None:
+                seconds = 0.5 * (t.start + t.end) * 1e-9
+            client.set_time(name, duration=float(seconds), play_state="paused")
+        previous = None
+        for _ in range(4):
+            time.sleep(settle_s)
+            image = client.take_screenshot()
+            if previous is not None and _same_picture(image, previous):
+                break
+            previous = image
+        png.parent.mkdir(parents=True, exist_ok=True)
+        from .files import atomic_path
+
+        with atomic_path(png) as tmp:
+            tmp.write_bytes(image)
+    return float(seconds or 0.0)

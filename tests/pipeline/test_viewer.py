@@ -20,7 +20,7 @@ import pandas as pd
 import pytest
 import rerun as rr
 
-from pipeline.view import headless_viewer, software_vulkan
+from pipeline.view import headless_viewer, open_and_wait, software_vulkan
 
 F, FPS, W, H = 60, 30.0, 320, 240
 
@@ -90,19 +90,6 @@ def not_blank(img: np.ndarray) -> float:
     values, counts = np.unique(flat // 8, axis=0, return_counts=True)
     bg = values[np.argmax(counts)] * 8 + 4
     return float((np.abs(flat - bg).max(axis=1) > 30).mean())
-
-
-def open_and_wait(client, path: Path, timeout_s: float = 30.0):
-    """Open `path` and wait until it is loaded and shown."""
-    opened = set(client.open(str(path)).store_ids)
-    deadline = time.monotonic() + timeout_s
-    while True:
-        state = client.get_state()
-        if not state.loading and state.views and state.active_recording in opened:
-            return state
-        if time.monotonic() > deadline:
-            raise AssertionError(f"the viewer still loads {path} after {timeout_s} s: {state.loading}")
-        time.sleep(0.1)
 
 
 def screenshots(client, names, timeline: str, seconds: float) -> dict[str, np.ndarray]:
@@ -257,7 +244,7 @@ def test_view_without_a_display_says_what_to_do(small_recording, monkeypatch, ca
     path, _ = small_recording
     assert main(["view", str(path)]) == 0
     out = capsys.readouterr().out
-    assert "No display" in out and f"rerun {path.name}" in out and "--headless" in out
+    assert "No display" in out and f"rerun {path.name}" in out and "--screenshot" in out
 
 
 def test_view_with_a_display_starts_the_viewer_on_the_file(small_recording, monkeypatch, capsys):
@@ -325,3 +312,21 @@ def test_viewer_renders_the_demo_in_the_middle_of_the_recording(viewer, tmp_path
     })
     assert not failures, failures
     assert viewer_complaints(viewer) == []
+
+
+def test_view_screenshot_renders_without_a_display(small_recording, tmp_path, monkeypatch, capsys):
+    """`jawlab view FILE --screenshot PNG`: the whole window, off-screen, at the asked time."""
+    from pipeline.cli import main
+
+    reason = software_vulkan()
+    if reason:
+        pytest.skip(reason)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    path, _ = small_recording
+    png = tmp_path / "shot.png"
+    assert main(["view", str(path), "--screenshot", str(png), "--time", "1.0"]) == 0
+    img = decode_png(png.read_bytes())
+    assert bone_pixels(img) > 0.01 and not_blank(img) > 0.05
+    n, span = colour_span(img, JAW_COLOURS)
+    assert n > 200
+    assert "at 1.000 s" in capsys.readouterr().out
