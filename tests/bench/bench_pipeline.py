@@ -7,6 +7,8 @@ the moving average (ours adds the shrinking edges and the NaN-gap handling).
 
 from __future__ import annotations
 
+import statistics
+
 import numpy as np
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
@@ -14,7 +16,7 @@ from scipy.spatial.transform import Rotation
 from capture.markerset import load_marker_set
 from pipeline import filters, jaw, rigid
 from pipeline.paths import DATA_DIR
-from tests.bench.common import Row, rate_row
+from tests.bench.common import Row, rate_row, run_times
 from tests.pipeline import synthetic
 
 N = 100_000
@@ -72,9 +74,6 @@ def bench(repeats: int) -> list[Row]:
 
 def _time_row(task, fn, peer_fn, repeats, peer_name):
     """Milliseconds per call (lower is better), beside the peer's."""
-    from tests.bench.common import run_times
-    import statistics
-
     ours = [t * 1e3 for t in run_times(fn, repeats)]
     peer = [t * 1e3 for t in run_times(peer_fn, repeats)]
     return Row(task, statistics.median(ours), "ms", statistics.median(peer), peer_name, False, (min(ours), max(ours)))
