@@ -1,12 +1,17 @@
 """Marker detection: sub-pixel centres of bright, round blobs in grey images.
 
-Method: a global threshold, the external contours of the thresholded image
-(OpenCV), then per blob the intensity-weighted centre of mass over the blob's
-bounding box plus a margin, weighted by the grey level above the threshold (a
-level uniform over the box: no bias for a symmetric blob, no weight for the
-background's noise). Blobs are rejected by size,
-circularity of the outline, elongation of the intensity distribution and
-contrast against the local background.
+Method: a threshold that follows the local background (skin is bright under a
+ring light, the room behind is dark), the external contours of the thresholded
+image (OpenCV), then per blob the intensity-weighted centre of mass over the
+blob's bounding box plus a margin, weighted by the grey level above the threshold
+(a level uniform over the box: no bias for a symmetric blob, no weight for the
+background's noise). Blobs are rejected by size, circularity of the outline,
+elongation of the intensity distribution and contrast against the local background.
+
+The local background of a whole image is the median of each cell's neighbourhood
+in an 8x smaller copy (a marker covers too few cells to raise it); while tracking,
+each window around a predicted marker takes the 80th percentile of its border (a
+window may straddle lit skin and the dark room).
 
 Pixel convention (OpenCV's, as in `capture.camera`): the centre of pixel
 (row i, column j) is at (x, y) = (j, i).
@@ -14,10 +19,9 @@ Pixel convention (OpenCV's, as in `capture.camera`): the centre of pixel
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-
-import math
 
 import cv2
 import numpy as np
@@ -27,7 +31,10 @@ import numpy as np
 class DetectConfig:
     """Detection settings (data/reconstruct.toml, [detect]); see that file for their meaning."""
 
-    threshold: int
+    min_threshold: int
+    relative_threshold: float
+    background_cell_px: int
+    background_cells: int
     min_area_px: float
     max_area_px: float
     min_circularity: float
@@ -41,6 +48,11 @@ class DetectConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "DetectConfig":
         return cls(**{k: d[k] for k in cls.__dataclass_fields__})
+
+    def threshold(self, background: np.ndarray | float) -> np.ndarray | float:
+        """Grey level a marker's pixels exceed over a local background level."""
+        level = background + np.maximum(self.min_contrast, self.relative_threshold * np.asarray(background))
+        return np.clip(level, self.min_threshold, 254)
 
 
 @dataclass
@@ -63,6 +75,13 @@ class Detections:
     def empty(cls) -> "Detections":
         return cls(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0))
 
+    @classmethod
+    def from_rows(cls, rows: list) -> "Detections":
+        if not rows:
+            return cls.empty()
+        a = np.array(rows, dtype=float)
+        return cls(a[:, :2].copy(), a[:, 2].copy(), a[:, 3].copy(), a[:, 4].copy())
+
 
 def to_grey(image: np.ndarray) -> np.ndarray:
     """An (H, W) uint8 grey image from (H, W), (H, W, 1) or RGB (H, W, 3) uint8."""
@@ -73,14 +92,25 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return image
 
 
+def background_levels(grey: np.ndarray, cell_px: int, cells: int) -> np.ndarray:
+    """Local background of an image, one level per cell_px x cell_px cell, (h // cell, w // cell) float32.
+
+    The cells' mean levels (an area-averaged copy), then the median over the
+    (2 cells + 1)^2 cells around each: a bright blob covers a few cells only, so it does
+    not raise the median, which follows the skin and the room's lighting.
+    """
+    h, w = grey.shape
+    small = cv2.resize(grey, (max(w // cell_px, 1), max(h // cell_px, 1)), interpolation=cv2.INTER_AREA)
+    return cv2.medianBlur(small, 2 * cells + 1).astype(np.float32)
+
+
 def blob_centre(roi: np.ndarray, level: int, region: np.ndarray | None = None) -> tuple[float, float, float, float, float] | None:
     """Intensity-weighted centre of the blob in `roi` (uint8 grey), in roi pixel coordinates.
 
-    region: the pixels that may carry weight, 255 (default all of the roi). Weights are the grey levels above `level`
-    (the detection threshold: a level uniform over the roi does not bias a symmetric
-    blob's centre, and leaves out the background and its noise). Returns (x, y, peak,
-    contrast (peak minus the roi's darkest pixel), elongation) or None if no pixel
-    carries weight.
+    region: the pixels that may carry weight, 255 (default all of the roi). Weights are
+    the grey levels above `level` (the detection threshold: a level uniform over the roi
+    does not bias a symmetric blob's centre, and leaves out the background and its noise). Returns (x, y, peak, contrast (peak minus the roi's darkest pixel),
+    elongation) or None if no pixel carries weight.
     """
     darkest, peak, _, _ = cv2.minMaxLoc(roi)
     weights = cv2.subtract(roi, level)
@@ -97,94 +127,25 @@ def blob_centre(roi: np.ndarray, level: int, region: np.ndarray | None = None) -
     return m["m10"] / m["m00"], m["m01"] / m["m00"], peak, peak - darkest, elongation
 
 
-class MarkerDetector:
-    """Detection of one camera's frames, reusing its working buffer from frame to frame.
-
-    (Fresh full-frame buffers cost page faults that can outweigh the detection itself.)
-    Call it with an image and optionally a region, as `detect_markers`.
-    """
-
-    def __init__(self, config: DetectConfig):
-        self.config = config
-        self._binary: np.ndarray | None = None
-
-    def __call__(self, image: np.ndarray, region: tuple[int, int, int, int] | None = None,
-                 points: np.ndarray | None = None, radius: np.ndarray | None = None) -> Detections:
-        """Blobs of `image` within `region` (x0, y0, x1, y1) (default all), and if `points`
-        (K, 2) and `radius` (K,) are given, only those within a disc around a point."""
-        grey = to_grey(image)
-        if self._binary is None or self._binary.shape != grey.shape:
-            self._binary = np.empty(grey.shape, np.uint8)
-        height, width = grey.shape
-        x0, y0, x1, y1 = region if region is not None else (0, 0, width, height)
-        sub, binary = grey[y0:y1, x0:x1], self._binary[y0:y1, x0:x1]
-        cv2.threshold(sub, self.config.threshold, 255, cv2.THRESH_BINARY, dst=binary)
-        discs = None if points is None else (np.asarray(points) - (x0, y0), np.asarray(radius))
-        found = find_blobs(sub, binary, self.config, discs)
-        if x0 or y0:
-            found.centres += (x0, y0)
-        return found
-
-
-    def windows(self, image: np.ndarray, points: np.ndarray, radius: np.ndarray) -> Detections:
-        """Blobs whose box centre lies within `radius` (K,) px of `points` (K, 2) px.
-
-        Each point's square window is searched on its own (few pixels); a blob cut by a
-        window's edge is left to the window that holds it whole, and a blob whole in two
-        overlapping windows is kept once.
-        """
-        grey = to_grey(image)
-        if self._binary is None or self._binary.shape != grey.shape:
-            self._binary = np.empty(grey.shape, np.uint8)
-        height, width = grey.shape
-        cfg = self.config
-        rows: dict[tuple[float, float], tuple] = {}
-        for (px, py), r in zip(np.asarray(points, dtype=float).tolist(), np.asarray(radius, dtype=float).tolist()):
-            if not (math.isfinite(px) and math.isfinite(py)):
-                continue
-            x0, y0 = max(int(px - r), 0), max(int(py - r), 0)
-            x1, y1 = min(int(px + r) + 1, width), min(int(py + r) + 1, height)
-            if x1 - x0 < 3 or y1 - y0 < 3:
-                continue
-            sub, binary = grey[y0:y1, x0:x1], self._binary[y0:y1, x0:x1]
-            cv2.threshold(sub, cfg.threshold, 255, cv2.THRESH_BINARY, dst=binary)
-            edges = (x0 > 0, y0 > 0, x1 < width, y1 < height)
-            found = find_blobs(sub, binary, cfg, ((px - x0, py - y0), r), edges)
-            for (cx, cy), a, pk, ct in zip(found.centres.tolist(), found.areas.tolist(), found.peaks.tolist(),
-                                           found.contrast.tolist()):
-                rows[(round(cx + x0, 6), round(cy + y0, 6))] = (cx + x0, cy + y0, a, pk, ct)
-        if not rows:
-            return Detections.empty()
-        a = np.array(list(rows.values()), dtype=float)
-        return Detections(a[:, :2].copy(), a[:, 2].copy(), a[:, 3].copy(), a[:, 4].copy())
-
-
-def detect_markers(image: np.ndarray, config: DetectConfig,
-                   region: tuple[int, int, int, int] | None = None) -> Detections:
-    """Sub-pixel centres of the marker-like bright blobs of one image.
-
-    image: (H, W) uint8 grey (or RGB, converted). region: (x0, y0, x1, y1) pixels to
-    search (default the whole image); centres are in the whole image's pixels either way.
-    Returns the accepted blobs. (For a stream of frames, a `MarkerDetector` per camera
-    reuses its buffer.)
-    """
-    return MarkerDetector(config)(image, region)
-
-
-def find_blobs(grey: np.ndarray, binary: np.ndarray, config: DetectConfig,
-               discs: tuple | None = None, cut_edges: tuple[bool, bool, bool, bool] | None = None) -> Detections:
+def find_blobs(grey: np.ndarray, binary: np.ndarray, config: DetectConfig, levels,
+               discs: tuple | None = None, cut_edges: tuple[bool, bool, bool, bool] | None = None,
+               split: bool = True) -> list:
     """The accepted blobs of a grey image given its thresholded image (same shape).
 
-    discs: (points (K, 2), radius (K,)) or one ((x, y), r): only blobs whose box centre lies
-    in a disc. cut_edges: (left, top, right, bottom) edges of a window cut out of a larger
+    levels: the threshold (pixels above it are the blobs'), one grey level or an image
+    of them (same shape). discs:
+    (points (K, 2), radius (K,)) or one ((x, y), r): only blobs whose box centre lies in
+    a disc. cut_edges: (left, top, right, bottom) edges of a window cut out of a larger
     image, True where a blob touching that edge may be cut: such blobs are left out.
+    split: a blob that is not round (two markers whose blurred rims touch) is looked at
+    again at a threshold halfway to its peak, where they come apart.
+    Returns rows (x, y, area, peak, contrast) in the image's pixels.
     """
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
-        return Detections.empty()
+        return []
     height, width = grey.shape
     margin = config.roi_margin_px
-    level = max(int(config.threshold) - 1, 0)
     min_box = config.min_area_px
     if discs is None:
         centres = []
@@ -223,24 +184,115 @@ def find_blobs(grey: np.ndarray, binary: np.ndarray, config: DetectConfig,
         area = cv2.countNonZero(mask)
         if not config.min_area_px <= area <= config.max_area_px:
             continue
+        if np.ndim(levels):
+            level = int(levels[(gy0 + gy1) // 2, (gx0 + gx1) // 2] if 0 <= (gy0 + gy1) // 2 < height and
+                        0 <= (gx0 + gx1) // 2 < width else levels[y0, x0])
+        else:
+            level = int(levels)
+        round_outline = True
         if area >= config.circularity_min_area_px:
             perimeter = cv2.arcLength(contour, True)
             # the outline runs through the boundary pixels' centres: add the half pixel
             # rim back so a digital disc scores close to 1
             circularity = 4 * math.pi * area / (perimeter + math.pi) ** 2 if perimeter > 0 else 0.0
-            if circularity < config.min_circularity:
+            round_outline = circularity >= config.min_circularity
+        found = blob_centre(grey[y0:y1, x0:x1], level, region) if round_outline else None
+        if found is not None and found[4] <= config.max_elongation:
+            cx, cy, peak, contrast, elongation = found
+            if contrast >= config.min_contrast:
+                rows.append((cx + x0, cy + y0, area, peak, contrast))
+            continue
+        if split:
+            roi = grey[y0:y1, x0:x1]
+            if region is not None:
+                roi = cv2.bitwise_and(roi, region)
+            peak = cv2.minMaxLoc(roi)[1]
+            higher = int((level + peak) // 2)
+            if peak - higher >= config.min_contrast / 2:
+                inner = cv2.threshold(roi, higher, 255, cv2.THRESH_BINARY)[1]
+                for cx, cy, a, pk, ct in find_blobs(roi, inner, config, higher, split=False):
+                    rows.append((cx + x0, cy + y0, a, pk, ct))
+    return rows
+
+
+class MarkerDetector:
+    """Detection of one camera's frames, reusing its working buffers from frame to frame.
+
+    (Fresh full-frame buffers cost page faults that can outweigh the detection itself.)
+    Call it with an image (and optionally a region) to search all of it, or use
+    `windows` to search around predicted markers only.
+    """
+
+    def __init__(self, config: DetectConfig):
+        self.config = config
+        self._binary: np.ndarray | None = None
+        self._levels: np.ndarray | None = None
+
+    def _buffers(self, shape: tuple[int, int]) -> None:
+        if self._binary is None or self._binary.shape != shape:
+            self._binary = np.empty(shape, np.uint8)
+            self._levels = np.empty(shape, np.uint8)
+
+    def __call__(self, image: np.ndarray, region: tuple[int, int, int, int] | None = None) -> Detections:
+        """Blobs of `image` within `region` (x0, y0, x1, y1) (default all of it)."""
+        grey = to_grey(image)
+        self._buffers(grey.shape)
+        height, width = grey.shape
+        cfg = self.config
+        x0, y0, x1, y1 = region if region is not None else (0, 0, width, height)
+        sub, binary, levels = grey[y0:y1, x0:x1], self._binary[y0:y1, x0:x1], self._levels[y0:y1, x0:x1]
+        background = background_levels(sub, cfg.background_cell_px, cfg.background_cells)
+        small = np.rint(cfg.threshold(background)).astype(np.uint8)
+        cv2.resize(small, (x1 - x0, y1 - y0), dst=levels, interpolation=cv2.INTER_LINEAR)
+        cv2.compare(sub, levels, cv2.CMP_GT, dst=binary)
+        rows = find_blobs(sub, binary, cfg, levels)
+        found = Detections.from_rows(rows)
+        if x0 or y0:
+            found.centres += (x0, y0)
+        return found
+
+    def windows(self, image: np.ndarray, points: np.ndarray, radius: np.ndarray) -> Detections:
+        """Blobs whose box centre lies within `radius` (K,) px of `points` (K, 2) px.
+
+        Each point's square window is searched on its own (few pixels), with a threshold
+        over the 80th percentile of the window's border; a blob cut by a window's edge is left to
+        the window that holds it whole, and a blob whole in two windows is kept once.
+        """
+        grey = to_grey(image)
+        self._buffers(grey.shape)
+        height, width = grey.shape
+        cfg = self.config
+        rows: dict[tuple[float, float], tuple] = {}
+        for (px, py), r in zip(np.asarray(points, dtype=float).tolist(), np.asarray(radius, dtype=float).tolist()):
+            if not (math.isfinite(px) and math.isfinite(py)):
                 continue
-        found = blob_centre(grey[y0:y1, x0:x1], level, region)
-        if found is None:
-            continue
-        cx, cy, peak, contrast, elongation = found
-        if contrast < config.min_contrast or elongation > config.max_elongation:
-            continue
-        rows.append((cx + x0, cy + y0, area, peak, contrast))
-    if not rows:
-        return Detections.empty()
-    a = np.array(rows, dtype=float)
-    return Detections(a[:, :2].copy(), a[:, 2].copy(), a[:, 3].copy(), a[:, 4].copy())
+            x0, y0 = max(int(px - r), 0), max(int(py - r), 0)
+            x1, y1 = min(int(px + r) + 1, width), min(int(py + r) + 1, height)
+            if x1 - x0 < 3 or y1 - y0 < 3:
+                continue
+            sub, binary = grey[y0:y1, x0:x1], self._binary[y0:y1, x0:x1]
+            # the brighter part of the border: a window can straddle lit skin and dark room,
+            # and the marker must stand out from the skin
+            border = np.concatenate([sub[0], sub[-1], sub[1:-1, 0], sub[1:-1, -1]])
+            k = (8 * len(border)) // 10
+            level = int(round(float(cfg.threshold(float(np.partition(border, k)[k])))))
+            cv2.threshold(sub, level, 255, cv2.THRESH_BINARY, dst=binary)
+            edges = (x0 > 0, y0 > 0, x1 < width, y1 < height)
+            for cx, cy, a, pk, ct in find_blobs(sub, binary, cfg, level, ((px - x0, py - y0), r), edges):
+                rows[(round(cx + x0, 6), round(cy + y0, 6))] = (cx + x0, cy + y0, a, pk, ct)
+        return Detections.from_rows(list(rows.values()))
+
+
+def detect_markers(image: np.ndarray, config: DetectConfig,
+                   region: tuple[int, int, int, int] | None = None) -> Detections:
+    """Sub-pixel centres of the marker-like bright blobs of one image.
+
+    image: (H, W) uint8 grey (or RGB, converted). region: (x0, y0, x1, y1) pixels to
+    search (default the whole image); centres are in the whole image's pixels either way.
+    Returns the accepted blobs. (For a stream of frames, a `MarkerDetector` per camera
+    reuses its buffers.)
+    """
+    return MarkerDetector(config)(image, region)
 
 
 def detect_stream(frames: Iterable[np.ndarray], config: DetectConfig) -> Iterator[Detections]:

@@ -70,7 +70,8 @@ def test_blobs_that_are_not_markers_are_rejected(config):
         image[y, x] = 255
     # a large bright patch (a lamp, a window): far bigger than any marker
     cv2.circle(image, (1100, 150), 45, 220, -1, cv2.LINE_AA)
-    # a dim, washed-out bump: above threshold but hardly brighter than its surroundings
+    # a lit patch of skin (too big for a marker) with a faint spot on it (too little
+    # brighter than the patch around it)
     cv2.circle(image, (300, 600), 30, 108, -1)
     cv2.circle(image, (300, 600), 6, 125, -1, cv2.LINE_AA)
     det = detect_markers(image, config)
@@ -131,9 +132,23 @@ def test_windows_find_the_same_markers_as_the_whole_image(config):
     near = detector.windows(image, predicted, np.full(len(truth), 25.0))
     _, from_near = match_errors(near.centres, truth)
     assert len(near) == len(truth) and from_near.max() < 0.05
-    # identical centres to the whole-image search
+    # the same centres as the whole-image search (its threshold comes from another
+    # estimate of the background: the cut through the blurred rim differs a little)
     d = np.linalg.norm(near.centres[:, None] - whole.centres[None], axis=-1).min(axis=1)
-    assert d.max() < 1e-9
+    assert d.max() < 0.01
     # a window that cuts a marker in half does not report the half
     half = detector.windows(image, truth[:1] + [14.0, 0.0], np.array([12.0]))
     assert len(half) == 0
+
+
+def test_touching_markers_are_split(config):
+    # two markers of radius 5 px 12 px apart: their blurred rims merge into one outline at
+    # the detection threshold; halfway to the peak they come apart
+    errors = []
+    for k in range(8):
+        a = np.array([500.4 + 0.21 * k, 300.3])
+        b = a + 12.0 * np.array([np.cos(0.7 * k), np.sin(0.7 * k)])
+        det = detect_markers(draw_discs((720, 1280), np.stack([a, b]), 5.0, seed=k), config)
+        assert len(det) == 2
+        errors.append(match_errors(det.centres, np.stack([a, b]))[0])
+    assert np.max(errors) < 0.3

@@ -162,3 +162,88 @@ def test_settings_file_errors(tmp_path):
     bad.write_text("[detect]\nthreshold = 100\n")
     with pytest.raises(InputError, match="reconstruct.toml: missing setting"):
         load_reconstruct_config(bad)
+
+
+# --- rendered sessions (capture.synth through `jawlab synth`): the rig of data/synth.toml,
+# three 1280x720 cameras (f ~ 1400 px) 0.5 m from the face at -35/0/+35 deg, 100 Hz, AV1
+
+HARD_SUBJECT = """
+subject = "T2"
+seed = 31
+[session]
+duration_s = 3.0
+[motion]
+rest_s = 0.6
+strokes = ["grind", "clench"]
+period_s = 0.7
+[render]
+occlusions_per_camera = 8
+occlusion_s = [0.05, 0.5]
+static_reflections = 8
+transient_reflections = 30
+[calibration]
+frames = 12
+"""
+
+
+def rendered_scores(result, truth):
+    """Fraction of (frame, marker) seen by >= 2 cameras reconstructed as the right marker,
+    3D RMS error there (m), and fraction of labelled 2D detections that are not their marker."""
+    error = np.linalg.norm(result.trajectories.positions - truth.markers.positions, axis=-1)
+    need = truth.visible.sum(axis=1) >= 2
+    correct = ((error < 2e-3) & need).sum() / need.sum()
+    rms = np.sqrt(np.nanmean(error[need] ** 2))
+    labelled = np.isfinite(result.pixels[..., 0])
+    off = np.linalg.norm(result.pixels - truth.pixels, axis=-1)
+    wrong = (labelled & (~truth.visible | (off > 1.0))).sum() / labelled.sum()
+    return correct, rms, wrong
+
+
+@pytest.fixture(scope="module")
+def hard_session(tmp_path_factory):
+    """A session with many occlusions and reflections (8 occlusion events, 8 static and 30
+    transient reflections per camera), rendered here."""
+    from types import SimpleNamespace
+
+    from pipeline.synth_session import synthesize
+
+    root = tmp_path_factory.mktemp("hard_session")
+    (root / "subject.toml").write_text(HARD_SUBJECT)
+    truth = synthesize(root / "subject.toml", root / "session")
+    return SimpleNamespace(folder=root / "session", truth=truth)
+
+
+@pytest.mark.parametrize("which", ["rendered_session", "hard_session"])
+def test_rendered_sessions_with_the_true_rig(which, request):
+    from pipeline.session import load_session
+
+    rendered = request.getfixturevalue(which)
+    session = load_session(rendered.folder)
+    truth = rendered.truth
+    assert truth.occluded.any()           # markers hidden behind occluders in some views
+    assert truth.spurious.shape[0] > 0    # reflections in the pictures
+    result = reconstruct_views(session.videos, truth.rig, session.marker_set)
+    np.testing.assert_allclose(result.trajectories.time_s, truth.time_s, atol=1e-6)
+    correct, rms, wrong = rendered_scores(result, truth)
+    assert correct >= 0.995
+    assert rms <= 0.2e-3
+    assert wrong <= 0.005
+
+
+def test_rendered_session_calibrated_by_the_pipeline(rendered_session, tmp_path):
+    # the whole chain: board footage -> cameras.toml (pipeline.calibrate_session) -> markers
+    import shutil
+
+    from pipeline.calibrate_session import calibrate
+    from pipeline.session import load_session
+
+    folder = tmp_path / "session"
+    shutil.copytree(rendered_session.folder, folder)
+    calibrate(load_session(folder))
+    session = load_session(folder)
+    assert session.calibrated
+    traj = reconstruct(session)  # a session object: its videos, rig and marker set
+    error = np.linalg.norm(traj.positions - rendered_session.truth.markers.positions, axis=-1)
+    need = rendered_session.truth.visible.sum(axis=1) >= 2
+    assert ((error < 2e-3) & need).sum() / need.sum() >= 0.995
+    assert np.sqrt(np.nanmean(error[need] ** 2)) <= 0.2e-3

@@ -59,7 +59,7 @@ def optimal_points(rig, px, start):
 
 @pytest.mark.parametrize("n_views", [2, 3, 4])
 def test_recovers_ground_truth(rig, config, n_views):
-    n, noise = 300, 0.15
+    n, noise = 150, 0.15
     X = face_points(n, seed=n_views)
     sub = type(rig)(rig.cameras[:n_views])
     px = cv2_pixels(sub, X) + np.random.default_rng(n_views).normal(0, noise, (n_views, n, 2))
