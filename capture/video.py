@@ -9,17 +9,17 @@ playable by Rerun (the native viewer decodes AV1 itself; H.264 needs ffmpeg on
 PATH). Grey frames go straight into the luma plane of full-range yuv420p (no
 colour conversion, no 16-235 requantisation), chroma planes constant.
 
-Why these settings (measured on 720p frames of 8 px-radius markers on a noisy,
-unevenly lit background, intensity-weighted centroids before vs after a round trip;
-tests/capture/test_video.py checks the shift stays below 0.1 px RMS): AV1 (SVT-AV1
-preset 11, CRF 20) shifted marker centres by 0.03 px RMS (0.15 px max) at 300-430
-encoded frames/s, 0.2 MB per 150 frames; preset 10 gave the same shift 20-30 % slower.
-H.264 (x264 veryfast, CRF 18) shifted them by 0.04 px RMS. CRF <= 14, or turning off
-SVT's temporal filter, keeps the sensor noise and costs 10-100x the bytes and time for
-a 0.01 px gain. At 0.5 m and f = 1400 px, 0.03 px is 0.01 mm: negligible beside the
-0.2 mm 3D target. The encoders smooth the sensor noise, as the compressing firmware of
-real cameras does. AV1 is the default because Rerun's native viewer decodes it
-without ffmpeg.
+Why these settings: what matters is how far compression moves a marker's centre.
+Measured on 150 frames of a rendered session (capture.synth, 1280x720, 8 px-radius
+markers, sensor noise, motion blur; intensity-weighted centroids against the true
+centres): 0.044 px RMS before encoding; after AV1 (SVT-AV1 preset 11) at CRF 20 0.065 px
+(0.29 max, 83 kB), at CRF 16 0.050 px (0.22 max, 181 kB), at CRF 12 0.046 px (980 kB),
+all at about 200 frames/s; preset 10 is no better and slower. CRF 16 takes most of the
+gain for twice the bytes. At 0.5 m and f = 1400 px, 0.05 px is 0.02 mm, a tenth of the
+0.2 mm 3D target. H.264 (x264 veryfast, CRF 18) does as well (0.045 px on the test
+frames of tests/capture/test_video.py, which bounds the shift at 0.1 px RMS) but
+Rerun's native viewer decodes only AV1 without ffmpeg, hence the default. Lower CRFs, or
+SVT's temporal filter turned off, keep the sensor noise: 10-100x the bytes for nothing.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ os.environ.setdefault("SVT_LOG", "1")
 
 #: Encoder settings per codec name: (PyAV encoder, options). See the module docstring.
 CODECS = {
-    "av1": ("libsvtav1", {"preset": "11", "crf": "20"}),
+    "av1": ("libsvtav1", {"preset": "11", "crf": "16"}),
     "h264": ("libx264", {"preset": "veryfast", "crf": "18"}),
 }
 #: A keyframe at least this often (s), so a viewer can seek without decoding from the start.
