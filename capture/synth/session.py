@@ -253,7 +253,7 @@ def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> _Plan:
                  hR[mid][0], bR_w, bt_w, streams[6:])
 
 
-def _face_video(plan: _Plan, c: int, path: Path, progress: Callable | None) -> list[list[float]]:
+def render_face_video(plan: _Plan, c: int, path: Path, progress: Callable | None) -> list[list[float]]:
     """Render and encode camera c's face video; returns the reflections drawn (truth rows)."""
     spec, truth, look = plan.spec, plan.truth, plan.spec.look
     cam = truth.rig[c]
@@ -310,7 +310,7 @@ def _face_video(plan: _Plan, c: int, path: Path, progress: Callable | None) -> l
     return spurious
 
 
-def _board_video(plan: _Plan, c: int, path: Path, progress: Callable | None) -> None:
+def render_board_video(plan: _Plan, c: int, path: Path, progress: Callable | None) -> None:
     spec, look = plan.spec, plan.spec.look
     cam = plan.truth.rig[c]
     rng = plan.rngs[c]
@@ -338,7 +338,7 @@ def render_session(spec: SubjectSpec, marker_set: MarkerSet, folder: str | Path,
     (folder / "calibration").mkdir(parents=True, exist_ok=True)
     spurious = []
     for c, cam in enumerate(plan.truth.rig):
-        spurious += _face_video(plan, c, folder / "videos" / f"{cam.name}.mp4", progress)
-        _board_video(plan, c, folder / "calibration" / f"{cam.name}.mp4", progress)
+        spurious += render_face_video(plan, c, folder / "videos" / f"{cam.name}.mp4", progress)
+        render_board_video(plan, c, folder / "calibration" / f"{cam.name}.mp4", progress)
     plan.truth.spurious = np.array(spurious, float).reshape(-1, 7)
     return plan.truth

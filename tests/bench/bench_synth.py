@@ -47,7 +47,7 @@ def bench(repeats: int) -> list[Row]:
     with tempfile.TemporaryDirectory(prefix="bench_synth_") as tmp:
         tmp = Path(tmp)
         face = tmp / "face.mp4"
-        synth._face_video(plan, 1, face, None)
+        synth.render_face_video(plan, 1, face, None)
         frames = [f.image for f in read_frames(face)]
 
         def encode_only():
@@ -56,7 +56,7 @@ def bench(repeats: int) -> list[Row]:
                     w.write(f)
 
         rows.append(rate_row("face video render + encode, 1280x720 AV1, one camera",
-                             lambda: synth._face_video(plan, 1, face, None), n, "frames/s", repeats,
+                             lambda: synth.render_face_video(plan, 1, face, None), n, "frames/s", repeats,
                              peer_fn=encode_only, peer_name="encode only",
                              note="ratio < 1: rendering adds to the encoder's cost (peer = encoding the same frames)"))
 
@@ -75,11 +75,11 @@ def bench(repeats: int) -> list[Row]:
 
         B = spec.calibration_frames
         rows.append(rate_row("board footage render + encode, 1280x720 AV1, one camera",
-                             lambda: synth._board_video(plan, 1, tmp / "board.mp4", None), B, "frames/s", repeats))
+                             lambda: synth.render_board_video(plan, 1, tmp / "board.mp4", None), B, "frames/s", repeats))
 
         for c in range(len(plan.truth.rig)):
             if c != 1:
-                synth._board_video(plan, c, tmp / f"board{c}.mp4", None)
+                synth.render_board_video(plan, c, tmp / f"board{c}.mp4", None)
         import os
         os.replace(tmp / "board.mp4", tmp / "board1.mp4")
         names = plan.truth.rig.names
