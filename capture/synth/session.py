@@ -142,7 +142,7 @@ def _occluder_events(spec: SubjectSpec, n_frames: int, n_markers: int, rng: np.r
 
 
 @dataclass
-class _Plan:
+class SessionPlan:
     """Everything decided before drawing: truth plus per-camera drawing inputs."""
 
     truth: SessionTruth
@@ -159,7 +159,7 @@ class _Plan:
     rngs: list             # independent random streams for drawing, per camera
 
 
-def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> _Plan:
+def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> SessionPlan:
     """The session's geometry and truth: rig, motion, marker positions, visibility, board path.
 
     Random streams are split by purpose (placement, motion, occlusions, board, drawing per
@@ -249,11 +249,11 @@ def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> _Plan:
         spurious=np.zeros((0, 7)), board_poses=mo.rt_to_pose(bR_w, bt_w), board_visible=board_visible,
         meta={"cycles": [(cy.kind, cy.start_s, cy.period_s, cy.side) for cy in jaw.cycles]},
     )
-    return _Plan(truth, spec, centres_l, shapes_l, radii_l, amp_l, seen, hR[mid] @ face.centre + ht[mid],
+    return SessionPlan(truth, spec, centres_l, shapes_l, radii_l, amp_l, seen, hR[mid] @ face.centre + ht[mid],
                  hR[mid][0], bR_w, bt_w, streams[6:])
 
 
-def render_face_video(plan: _Plan, c: int, path: Path, progress: Callable | None) -> list[list[float]]:
+def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable | None) -> list[list[float]]:
     """Render and encode camera c's face video; returns the reflections drawn (truth rows)."""
     spec, truth, look = plan.spec, plan.truth, plan.spec.look
     cam = truth.rig[c]
@@ -310,7 +310,7 @@ def render_face_video(plan: _Plan, c: int, path: Path, progress: Callable | None
     return spurious
 
 
-def render_board_video(plan: _Plan, c: int, path: Path, progress: Callable | None) -> None:
+def render_board_video(plan: SessionPlan, c: int, path: Path, progress: Callable | None) -> None:
     spec, look = plan.spec, plan.spec.look
     cam = plan.truth.rig[c]
     rng = plan.rngs[c]
