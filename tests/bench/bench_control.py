@@ -27,6 +27,24 @@ def _inputs(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     return rng.uniform(-1.2, 1.2, n), rng.uniform(-1.2, 1.2, n)
 
 
+def _interleaved_row(task: str, fn, count: float, peer_fn, peer_count: float, peer_name: str, unit: str,
+                     repeats: int, note: str = "") -> Row:
+    """Like common.rate_row, but ours and the peer are timed in alternation, so that on a shared
+    machine both see the same load (rate_row times all of ours, then all of the peer's)."""
+    fn(), peer_fn()  # warm-up
+    ours, peer = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        t1 = time.perf_counter()
+        peer_fn()
+        t2 = time.perf_counter()
+        ours.append(count / (t1 - t0))
+        peer.append(peer_count / (t2 - t1))
+    return Row(task, statistics.median(ours), unit, statistics.median(peer), peer_name, True,
+               (min(ours), max(ours)), note)
+
+
 def bench(repeats: int) -> list[Row]:
     from tests.replay.mujoco_loop import mujoco_closed_loop
     from tests.replay.test_fuzzy import skfuzzy_simulation
@@ -52,9 +70,10 @@ def bench(repeats: int) -> list[Row]:
             sim.compute()
             sim.output[out_name]
 
-    rows.append(rate_row("fuzzy block, one evaluation at a time", ours_one, e1.size, "eval/s", repeats,
-                         peer_fn=skfuzzy_one, peer_count=e_sk.size, peer_name="skfuzzy compute()",
-                         note="Mamdani max-min, 7x7 rules, centroid on a 301-point output universe; target >= 1000x"))
+    rows.append(_interleaved_row("fuzzy block, one evaluation at a time", ours_one, e1.size, skfuzzy_one, e_sk.size,
+                                 "skfuzzy compute()", "eval/s", repeats,
+                                 note="Mamdani max-min, 7x7 rules, centroid on a 301-point output universe; "
+                                      "target >= 1000x"))
 
     eb, rb = _inputs(100000, seed=3)
     eb_sk, rb_sk = _inputs(500, seed=4)
@@ -65,8 +84,8 @@ def bench(repeats: int) -> list[Row]:
         sim_arr.input[r_name] = rb_sk
         sim_arr.compute()
 
-    batched = rate_row("fuzzy block, batched (100k inputs)", lambda: evaluate_batch(system, eb, rb), eb.size, "eval/s",
-                       repeats, peer_fn=skfuzzy_array, peer_count=eb_sk.size, peer_name="skfuzzy array input")
+    batched = _interleaved_row("fuzzy block, batched (100k inputs)", lambda: evaluate_batch(system, eb, rb), eb.size,
+                               skfuzzy_array, eb_sk.size, "skfuzzy array input", "eval/s", repeats)
     batched.note = (f"{batched.ours / rows[0].peer:.3g}x skfuzzy one at a time" if rows[0].peer else "")
     rows.append(batched)
 
@@ -75,11 +94,11 @@ def bench(repeats: int) -> list[Row]:
     scenario = load_scenario(DATA_DIR / "scenarios" / "fuzzy-10N.toml")
     peer_scenario = dataclasses.replace(scenario, duration=1.0, final_window=0.1)  # MuJoCo: 1 s of it
 
-    rows.append(rate_row(
+    rows.append(_interleaved_row(
         f"closed loop, fuzzy 10 N scenario ({scenario.duration:g} s, step {settings.time_step * 1e3:g} ms)",
-        lambda: simulate(robot, settings, scenario), scenario.duration, "sim s / wall s", repeats,
-        peer_fn=lambda: mujoco_closed_loop(robot, settings, peer_scenario, dt=5e-4), peer_count=peer_scenario.duration,
-        peer_name="MuJoCo 0.5 ms, PID in Python",
+        lambda: simulate(robot, settings, scenario), scenario.duration,
+        lambda: mujoco_closed_loop(robot, settings, peer_scenario, dt=5e-4), peer_scenario.duration,
+        "MuJoCo 0.5 ms, PID in Python", "sim s / wall s", repeats,
         note="real-time factor; target >= 20. Peer: A's closed-chain MuJoCo model, RK4, same controller"))
 
     # The same run timed by this process's CPU time: what the figure above is when the shared
