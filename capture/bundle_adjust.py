@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import csr_matrix, issparse
 from scipy.spatial.transform import Rotation
 
 
@@ -72,23 +73,24 @@ class BundleProblem:
         uv = xd * intr[:, 0:2] + intr[:, 2:4]
         return (uv - self.uv).ravel()
 
-    def jacobian(self, x: np.ndarray, step: float = 1e-7) -> np.ndarray:
-        """Dense Jacobian (2n, p) by forward differences, perturbing disjoint columns together.
+    def jacobian(self, x: np.ndarray, step: float = 1e-7) -> csr_matrix:
+        """Sparse Jacobian (2n, p) by forward differences, perturbing disjoint columns together.
 
         A camera's parameter touches only that camera's rows and a board pose's only its
         frame's rows, so parameter j of every camera (and k of every board pose) is
         perturbed in one evaluation: n_intr + 6 + 6 evaluations instead of one per parameter.
+        Each row has n_intr + 12 non-zeros of the p columns.
         """
         f0 = self.residuals(x).reshape(-1, 2)
         n = len(self.cam)
         nc = self.n_cam_params
-        J = np.zeros((2 * n, len(x)))
         rows = np.arange(n)
         groups = [(np.arange(self.n_cams) * nc + j, self.cam * nc + j) for j in range(nc)]
         has = self.pose >= 0
         base = self.n_cams * nc
         groups += [(base + 6 * np.arange(len(self.frames)) + k, np.where(has, base + 6 * self.pose + k, -1))
                    for k in range(6)]
+        r_idx, c_idx, vals = [], [], []
         for cols, col_of_row in groups:
             h = step * np.maximum(1.0, np.abs(x[cols]))
             xp = x.copy()
@@ -97,9 +99,12 @@ class BundleProblem:
             ok = col_of_row >= 0
             hh = np.zeros(len(x))
             hh[cols] = h
-            J[2 * rows[ok], col_of_row[ok]] = d[ok, 0] / hh[col_of_row[ok]]
-            J[2 * rows[ok] + 1, col_of_row[ok]] = d[ok, 1] / hh[col_of_row[ok]]
-        return J
+            c = col_of_row[ok]
+            r_idx += [2 * rows[ok], 2 * rows[ok] + 1]
+            c_idx += [c, c]
+            vals += [d[ok, 0] / hh[c], d[ok, 1] / hh[c]]
+        return csr_matrix((np.concatenate(vals), (np.concatenate(r_idx), np.concatenate(c_idx))),
+                          shape=(2 * n, len(x)))
 
 
 def levenberg_marquardt(fun, jac, x0: np.ndarray, max_iter: int = 50, rtol: float = 1e-12) -> np.ndarray:
@@ -108,6 +113,8 @@ def levenberg_marquardt(fun, jac, x0: np.ndarray, max_iter: int = 50, rtol: floa
     A few hundred parameters and a good start (Zhang's per-camera solution): J^T J is small
     and well conditioned, and solving it costs a fraction of the SVD or QR of J that
     scipy.optimize.least_squares would take per step (seconds on the shared machine).
+    `jac` may return a dense array or a scipy sparse matrix (J^T J is then formed sparse,
+    away from multithreaded BLAS, which crawls on an oversubscribed machine).
     """
     x = np.asarray(x0, dtype=float).copy()
     r = fun(x)
@@ -116,7 +123,8 @@ def levenberg_marquardt(fun, jac, x0: np.ndarray, max_iter: int = 50, rtol: floa
     for _ in range(max_iter):
         J = jac(x)
         H = J.T @ J
-        g = J.T @ r
+        H = H.toarray() if issparse(H) else H
+        g = np.asarray(J.T @ r).ravel()
         d = np.diag(H).copy()
         d[d <= 0] = 1.0
         while True:
