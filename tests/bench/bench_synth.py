@@ -58,7 +58,8 @@ def bench(repeats: int) -> list[Row]:
         rows.append(rate_row("face video render + encode, 1280x720 AV1, one camera",
                              lambda: synth.render_face_video(plan, 1, face, None), n, "frames/s", repeats,
                              peer_fn=encode_only, peer_name="encode only",
-                             note="ratio < 1: rendering adds to the encoder's cost (peer = encoding the same frames)"))
+                             note="peer: re-encoding the decoded frames (noise already smoothed by the first encode, "
+                                  "so an upper bound of the encoder alone)"))
 
         def decode_ours():
             for _ in read_frames(face):
