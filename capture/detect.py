@@ -10,7 +10,7 @@ elongation of the intensity distribution and contrast against the local backgrou
 
 The local background of a whole image is the median of each cell's neighbourhood
 in an 8x smaller copy (a marker covers too few cells to raise it); while tracking,
-each window around a predicted marker takes the 80th percentile of its border (a
+each window around a predicted marker takes the mean level of its brightest side (a
 window may straddle lit skin and the dark room).
 
 Pixel convention (OpenCV's, as in `capture.camera`): the centre of pixel
@@ -128,14 +128,13 @@ def blob_centre(roi: np.ndarray, level: int, region: np.ndarray | None = None) -
 
 
 def find_blobs(grey: np.ndarray, binary: np.ndarray, config: DetectConfig, levels,
-               discs: tuple | None = None, cut_edges: tuple[bool, bool, bool, bool] | None = None,
+               discs: list | None = None, cut_edges: tuple[bool, bool, bool, bool] | None = None,
                split: bool = True) -> list:
     """The accepted blobs of a grey image given its thresholded image (same shape).
 
     levels: the threshold (pixels above it are the blobs'), one grey level or an image
-    of them (same shape). discs:
-    (points (K, 2), radius (K,)) or one ((x, y), r): only blobs whose box centre lies in
-    a disc. cut_edges: (left, top, right, bottom) edges of a window cut out of a larger
+    of them (same shape). discs: [(x, y, radius^2), ...]: only blobs whose box centre
+    lies in one of these discs. cut_edges: (left, top, right, bottom) edges of a window cut out of a larger
     image, True where a blob touching that edge may be cut: such blobs are left out.
     split: a blob that is not round (two markers whose blurred rims touch) is looked at
     again at a threshold halfway to its peak, where they come apart.
@@ -147,12 +146,8 @@ def find_blobs(grey: np.ndarray, binary: np.ndarray, config: DetectConfig, level
     height, width = grey.shape
     margin = config.roi_margin_px
     min_box = config.min_area_px
-    if discs is None:
-        centres = []
-    elif np.ndim(discs[1]) == 0:
-        centres = [(float(discs[0][0]), float(discs[0][1]), float(discs[1]) ** 2)]
-    else:
-        centres = [(float(x), float(y), float(r) ** 2) for (x, y), r in zip(discs[0], discs[1])]
+    centres = discs or []
+    per_pixel = isinstance(levels, np.ndarray)
     left, top, right, bottom = cut_edges if cut_edges is not None else (False, False, False, False)
     # plain Python: a frame has a handful of blobs, for which numpy's call overhead dominates
     boxes = []
@@ -184,11 +179,10 @@ def find_blobs(grey: np.ndarray, binary: np.ndarray, config: DetectConfig, level
         area = cv2.countNonZero(mask)
         if not config.min_area_px <= area <= config.max_area_px:
             continue
-        if np.ndim(levels):
-            level = int(levels[(gy0 + gy1) // 2, (gx0 + gx1) // 2] if 0 <= (gy0 + gy1) // 2 < height and
-                        0 <= (gx0 + gx1) // 2 < width else levels[y0, x0])
+        if per_pixel:
+            level = int(levels[min(max((gy0 + gy1) // 2, 0), height - 1), min(max((gx0 + gx1) // 2, 0), width - 1)])
         else:
-            level = int(levels)
+            level = levels
         round_outline = True
         if area >= config.circularity_min_area_px:
             perimeter = cv2.arcLength(contour, True)
@@ -255,7 +249,7 @@ class MarkerDetector:
         """Blobs whose box centre lies within `radius` (K,) px of `points` (K, 2) px.
 
         Each point's square window is searched on its own (few pixels), with a threshold
-        over the 80th percentile of the window's border; a blob cut by a window's edge is left to
+        over the mean level of the window's brightest side; a blob cut by a window's edge is left to
         the window that holds it whole, and a blob whole in two windows is kept once.
         """
         grey = to_grey(image)
@@ -271,14 +265,13 @@ class MarkerDetector:
             if x1 - x0 < 3 or y1 - y0 < 3:
                 continue
             sub, binary = grey[y0:y1, x0:x1], self._binary[y0:y1, x0:x1]
-            # the brighter part of the border: a window can straddle lit skin and dark room,
-            # and the marker must stand out from the skin
-            border = np.concatenate([sub[0], sub[-1], sub[1:-1, 0], sub[1:-1, -1]])
-            k = (8 * len(border)) // 10
-            level = int(round(float(cfg.threshold(float(np.partition(border, k)[k])))))
+            # the brightest side of the window: a window can straddle lit skin and the dark
+            # room, and the marker must stand out from the skin
+            bg = max(cv2.mean(sub[0])[0], cv2.mean(sub[-1])[0], cv2.mean(sub[:, 0])[0], cv2.mean(sub[:, -1])[0])
+            level = int(min(254.0, max(cfg.min_threshold, bg + max(cfg.min_contrast, cfg.relative_threshold * bg))))
             cv2.threshold(sub, level, 255, cv2.THRESH_BINARY, dst=binary)
             edges = (x0 > 0, y0 > 0, x1 < width, y1 < height)
-            for cx, cy, a, pk, ct in find_blobs(sub, binary, cfg, level, ((px - x0, py - y0), r), edges):
+            for cx, cy, a, pk, ct in find_blobs(sub, binary, cfg, level, [(px - x0, py - y0, r * r)], edges):
                 rows[(round(cx + x0, 6), round(cy + y0, 6))] = (cx + x0, cy + y0, a, pk, ct)
         return Detections.from_rows(list(rows.values()))
 

@@ -123,6 +123,10 @@ class MarkerTracker:
         self._P = pinhole_projections(rig)
         self._Pn = normalized_projections(rig)
         self._geometry = RigGeometry.of(rig)
+        self._R = np.stack([cam.R for cam in rig])
+        self._t = np.stack([cam.t for cam in rig])
+        self._K = np.stack([cam.K for cam in rig])
+        self._dist = np.stack([cam.dist[:5] for cam in rig])
         self._focal = np.array([cam.K[0, 0] for cam in rig])
         self._F = [[fundamental_matrix(a, b) for b in rig] for a in rig]
         self._max_swing = np.deg2rad(config.max_swing_deg)
@@ -169,21 +173,39 @@ class MarkerTracker:
         predicted = state.position + state.velocity
         gate = self._gate(state)
         rescue = np.minimum(self._innovation + cfg.rescue_growth_mm * 1e-3 * state.age, cfg.rescue_radius_mm * 1e-3)
+        px, depth = self._project_all(predicted)  # (C, M, 2), (C, M)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            radius = np.maximum(gate, np.where(state.age > 0, rescue * self._focal[:, None] / depth, 0.0)) + margin_px
         areas: list[SearchArea | None] = []
         for c, cam in enumerate(self.rig):
-            with np.errstate(invalid="ignore"):
-                px = cam.project(predicted)
-            if not np.isfinite(px).all():
+            if not np.isfinite(px[c]).all() or not np.isfinite(radius[c]).all():
                 areas.append(None)
                 continue
-            depth = predicted @ cam.R[2] + cam.t[2]
-            radius = np.maximum(gate, np.where(state.age > 0, rescue * self._focal[c] / depth, 0.0)) + margin_px
-            lo = np.floor((px - radius[:, None]).min(axis=0)).astype(int)
-            hi = np.ceil((px + radius[:, None]).max(axis=0)).astype(int)
+            lo = np.floor((px[c] - radius[c][:, None]).min(axis=0)).astype(int)
+            hi = np.ceil((px[c] + radius[c][:, None]).max(axis=0)).astype(int)
             x0, y0 = max(lo[0], 0), max(lo[1], 0)
             x1, y1 = min(hi[0], cam.width), min(hi[1], cam.height)
-            areas.append(SearchArea((x0, y0, x1, y1), px, radius) if x1 > x0 and y1 > y0 else None)
+            areas.append(SearchArea((x0, y0, x1, y1), px[c], radius[c]) if x1 > x0 and y1 > y0 else None)
         return areas
+
+    def _project_all(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(M, 3) world points -> distorted pixels (C, M, 2) in every camera and depths (C, M)
+        (capture.camera's model, all cameras at once; NaN behind a camera)."""
+        pc = np.einsum("cij,mj->cmi", self._R, points) + self._t[:, None]
+        depth = pc[..., 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            x, y = pc[..., 0] / depth, pc[..., 1] / depth
+        k1, k2, p1, p2, k3 = (self._dist[:, i:i + 1] for i in range(5))
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        K = self._K
+        u = K[:, 0, 0, None] * xd + K[:, 0, 1, None] * yd + K[:, 0, 2, None]
+        v = K[:, 1, 1, None] * yd + K[:, 1, 2, None]
+        px = np.stack([u, v], axis=-1)
+        px[depth <= 0] = np.nan
+        return px, depth
 
     def labelled_pixels(self) -> np.ndarray:
         """(F, C, M, 2) labelled distorted pixels of every frame so far (NaN where not found)."""

@@ -1,8 +1,8 @@
 """Capture benchmarks: detection + tracking beside decoding, triangulation beside OpenCV, memory.
 
 - frames/s per camera of decode + detect + track (capture.reconstruct.track_videos) on a
-  4-camera 1280x720 AV1 session, beside decode-only of the same files in the same run
-  (target: >= 70 % of decode-only);
+  rendered 3-camera 1280x720 AV1 session (capture.synth, through `jawlab synth`'s code),
+  beside decode-only of the same files in the same run (target: >= 70 % of decode-only);
 - triangulated points/s for 2 and 4 views beside cv2.triangulatePoints for 2 views
   (target: faster for any number of views);
 - peak memory (ru_maxrss of a fresh interpreter) of reconstruct for a video twice as long
@@ -27,31 +27,42 @@ from tests.bench.common import Row, rate_row, run_times
 ROOT = Path(__file__).resolve().parent.parent.parent
 
 
-def _session(folder: Path, n_cameras: int, n_frames: int, rate: float = 60.0):
-    """Videos of a chewing face (drawn by tests/capture/synthetic.py), the rig and the marker set."""
+BENCH_SUBJECT = """
+subject = "B1"
+seed = {seed}
+[session]
+duration_s = {duration}
+[motion]
+rest_s = 0.8
+strokes = ["clench", "grind"]
+[calibration]
+frames = 4
+"""
+
+
+def _session(folder: Path, duration_s: float, seed: int = 11):
+    """A session rendered by `jawlab synth`'s code (data/synth.toml's rig: 3 cameras
+    1280x720 at 0.5 m, 100 Hz, AV1): (rig, marker set, video paths in the rig's order)."""
     from capture.markerset import load_marker_set
-    from capture.video import write_video
-    from tests.capture.synthetic import chewing_motion, make_rig, render_frames
+    from pipeline.synth_session import synthesize
 
-    marker_set = load_marker_set(ROOT / "data" / "markers.toml")
-    rig = make_rig(n_cameras, seed=5)
-    truth = chewing_motion(marker_set.positions, marker_set.bodies, n_frames, rate, rest_s=0.3, seed=5)
     folder.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for c, cam in enumerate(rig):
-        paths.append(folder / f"{cam.name}.mp4")
-        write_video(paths[-1], render_frames(cam, truth, seed=c), rate)
+    subject = folder / "subject.toml"
+    subject.write_text(BENCH_SUBJECT.format(seed=seed, duration=duration_s))
+    truth = synthesize(subject, folder / "session")
+    rig = truth.rig
     (folder / "cameras.toml").write_text(rig.to_toml())
-    return rig, marker_set, paths
+    paths = [folder / "session" / "videos" / f"{name}.mp4" for name in rig.names]
+    return rig, load_marker_set(folder / "session" / "markers.toml"), paths
 
 
-def _per_camera_rows(repeats: int, folder: Path) -> list[Row]:
+def _per_camera_rows(repeats: int, session) -> list[Row]:
     from capture.reconstruct import load_reconstruct_config, per_frame_in_step, track_videos
     from capture.video import read_frames
 
-    n_cams, n_frames = 4, 300
-    rig, marker_set, paths = _session(folder / "speed", n_cams, n_frames)
+    rig, marker_set, paths = session
     config = load_reconstruct_config()
+    n_cams, n_frames = len(paths), sum(1 for _ in read_frames(paths[0]))
     count = n_cams * n_frames
 
     def decode_threaded():
@@ -77,8 +88,8 @@ def _per_camera_rows(repeats: int, folder: Path) -> list[Row]:
     rate = {k: [count / t for t in v] for k, v in times.items()}
     med = {k: statistics.median(v) for k, v in rate.items()}
     spread = (min(rate["full"]), max(rate["full"]))
-    note = (f"{n_cams} cameras x {n_frames} frames, 1280x720 AV1; decode + detect + track, frames/s per camera; "
-            "target ratio >= 0.7")
+    note = (f"rendered session (capture.synth), {n_cams} cameras x {n_frames} frames, 1280x720 AV1 100 Hz; "
+            "decode + detect + track, frames/s per camera; target ratio >= 0.7")
     return [
         Row("capture: decode+detect+track vs decode only (same reader)", med["full"], "frames/s",
             med["threaded"], "decode only", True, spread, note),
@@ -142,30 +153,33 @@ _MEMORY_SCRIPT = textwrap.dedent("""
 """)
 
 
-def _memory_row(folder: Path) -> Row:
-    n_frames = 300
-    peaks, traced = {}, {}
-    for frames in (n_frames, 2 * n_frames):
-        rig, _, paths = _session(folder / f"memory{frames}", 2, frames)
-        out = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(paths[0].parent / "cameras.toml"),
+def _memory_row(sessions: dict[str, tuple]) -> Row:
+    from capture.video import probe
+
+    peaks, traced, frames = {}, {}, {}
+    for key, (rig, _, paths) in sessions.items():
+        rig_file = paths[0].parent.parent.parent / "cameras.toml"
+        out = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(rig_file),
                               str(ROOT / "data" / "markers.toml"), *map(str, paths)],
                              capture_output=True, text=True, check=True, cwd=ROOT)
         peak_kb, traced_b = out.stdout.split()[-2:]
-        peaks[frames] = int(peak_kb) / 1024  # MB
-        traced[frames] = int(traced_b) / 1e6
-    return Row("reconstruct peak memory, video twice as long", peaks[2 * n_frames], "MB",
-               peaks[n_frames], f"{n_frames} frames", False, None,
-               f"{2 * n_frames} vs {n_frames} frames, 2 cameras 1280x720, peak resident memory (VmHWM) of a "
-               f"fresh interpreter; Python/numpy allocations (tracemalloc) {traced[2 * n_frames]:.1f} vs "
-               f"{traced[n_frames]:.1f} MB; target: ratio >= 0.91 (at most 10 % more)")
+        peaks[key] = int(peak_kb) / 1024  # MB
+        traced[key] = int(traced_b) / 1e6
+        frames[key] = probe(paths[0]).n_frames
+    return Row("reconstruct peak memory, video twice as long", peaks["long"], "MB",
+               peaks["short"], f"{frames['short']} frames", False, None,
+               f"{frames['long']} vs {frames['short']} frames, 3 cameras 1280x720, peak resident memory (VmHWM) "
+               f"of a fresh interpreter; Python/numpy allocations (tracemalloc) {traced['long']:.1f} vs "
+               f"{traced['short']:.1f} MB; target: ratio >= 0.91 (at most 10 % more)")
 
 
 def bench(repeats: int) -> list[Row]:
     with tempfile.TemporaryDirectory(prefix="bench_capture.") as tmp:
         folder = Path(tmp)
-        rows = _per_camera_rows(repeats, folder)
+        sessions = {"long": _session(folder / "long", 4.0), "short": _session(folder / "short", 2.0)}
+        rows = _per_camera_rows(repeats, sessions["long"])
         rows += _triangulation_rows(repeats)
-        rows.append(_memory_row(folder))
+        rows.append(_memory_row(sessions))
     return rows
 
 
