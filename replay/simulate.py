@@ -292,6 +292,8 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     point = batch.point[..., None]  # (B, 3, 1)
     has_point = bool(np.any(batch.point != 0))
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    l0 = np.sqrt(Q[:, :, 0])  # (S, B, 6) unmodified reference legs
+    l0_min, l0_max = l0.min(axis=(1, 2)).tolist(), l0.max(axis=(1, 2)).tolist()
 
     # Initial state: at rest on the reference's first pose, the PID integrators holding it.
     p, R = pose_to_matrix(ref_pose[:, 0])
@@ -329,6 +331,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
         # sets the modified reference for the end of the step (m = n + 1).
         m = n + 1 if n + 1 < S else n
         coefs, Fs, helds, wz = [], [], [], []
+        d_abs = 0.0
         zr, dzr, fr = zeta_ref[m], dzeta_ref[m], force_ref[n]
         for b, (loop, s_b, z_e, k_e) in enumerate(runs):
             Fb = k_e * max(s_b * (zc[b] - z_e), 0.0)
@@ -337,12 +340,15 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
             Fs.append(Fb)
             helds.append(h)
             wz.append(-s_b * Fb)
+            d_abs = max(d_abs, abs(d))
 
         # Modified reference legs at the end of the step; strokes clamped inside their limits.
         lv = np.array(coefs) @ Q[m]  # (B, 2, 6): |v|^2 and v.pv
         l_ref = np.sqrt(lv[:, 0])
         ldot_ref = lv[:, 1] / l_ref
-        if np.abs(l_ref - mid).max() > half:
+        # A filter offset d moves each reference leg by at most |d| (|dl/dd| <= 1), so the
+        # precomputed extremes of the unmodified legs tell when the exact check is needed.
+        if (l0_min[m] - d_abs < lo or l0_max[m] + d_abs > hi) and np.abs(l_ref - mid).max() > half:
             clamped = np.abs(l_ref - mid) > half
             l_ref = np.clip(l_ref, lo, hi)
             ldot_ref = np.where(clamped, 0.0, ldot_ref)
