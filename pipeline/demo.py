@@ -80,9 +80,29 @@ def _first_lines(text: str, prefixes: tuple[str, ...]) -> list[str]:
     return [line for line in text.splitlines() if line.startswith(prefixes)]
 
 
+def session_job(subject: Path, out: Path) -> tuple[str, Path, list[tuple[str, float]], str]:
+    """Render one sample subject and process it (`jawlab synth`, `jawlab process`): its name,
+    its output folder, the steps' times and what `jawlab process` printed."""
+    from . import process, synth_session
+
+    name = _subject_id(subject)
+    timings: list[tuple[str, float]] = []
+    step = _Step(out, timings)
+    session, result_dir = out / "sessions" / name, out / "processed" / name
+    step(f"synth {name}", synth_session.run, subject=subject, out=session)
+    text = step(f"process {name}", process.run, session=session, out=result_dir)
+    return name, result_dir, timings, text
+
+
+def _sessions(subjects: list[Path], out: Path):
+    """session_job for every subject, one after the other. (Side by side in two worker
+    processes it took twice as long on 2 cores: rendering, encoding and reconstruction
+    already use both.)"""
+    return [session_job(s, out) for s in subjects]
+
+
 def run(args) -> int:
-    from . import process, replay_run, robot_report, synth_session, workspace_report
-    from .rerun_log.compose import write_demo_recording
+    from . import replay_run, robot_report, workspace_report
     from .rerun_log.recording import open_hint
 
     out = Path(args.out)
@@ -94,14 +114,11 @@ def run(args) -> int:
 
     subjects = sample_subjects()
     processed = []
-    for subject in subjects:
-        name = _subject_id(subject)
-        session = out / "sessions" / name
-        result_dir = out / "processed" / name
-        step(f"synth {name}", synth_session.run, subject=subject, out=session)
-        text = step(f"process {name}", process.run, session=session, out=result_dir)
+    for name, result_dir, session_timings, text in _sessions(subjects, out):
+        timings += session_timings
         processed.append((name, result_dir))
-        summary = _first_lines(text, (f"{session}:", "warning:", "largest length change", "chewing frequency"))
+        summary = _first_lines(text, (f"{out / 'sessions' / name}:", "warning:", "largest length change",
+                                      "chewing frequency"))
         print(f"\n[{name}] " + "\n  ".join(summary))
 
     pooled_csv = out / "workspace.csv"
