@@ -121,7 +121,7 @@ CHILD = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])  # SIGINT: the next test
 def test_interrupted_while_writing_the_recording(processed, written, tmp_path, sig):
     """Stopped while process.rrd is being written: the earlier process.rrd stays as it was
     (complete), the other results of this run are complete, nothing truncated is left."""
