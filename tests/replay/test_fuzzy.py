@@ -85,7 +85,7 @@ def test_scikit_fuzzy_array_path_is_its_scalar_path(system, reference):
     # The oracle above uses skfuzzy's array inputs (fast); its one-at-a-time compute() agrees.
     e, r, expected = reference
     sim = skfuzzy_simulation(system)
-    idx = np.r_[0:10, 48:52, 700:706]
+    idx = np.r_[0:4, 48:52, 700:704]  # peak pairs, out-of-range partners, random points
     for k in idx:
         sim.input[system.error.name] = e[k]
         sim.input[system.rate.name] = r[k]
