@@ -5,16 +5,21 @@ marker set's shape (capture.identify: epipolar candidates, similarity fit of the
 nominal marker positions; a recording starts with the mouth closed, at rest, when
 the markers are where the marker set says). From then on, every frame:
 
-1. predict each marker's 3D position (constant velocity; a marker not
-   reconstructed follows its rigid body, fitted to the body's shape measured at
-   the start);
+1. predict each marker's 3D position (constant velocity);
 2. in each camera, give each predicted marker the nearest detection within a
-   gate around its projection (unique assignment, Hungarian);
-3. triangulate each marker from the views it got, dropping views that disagree
-   (capture.triangulate); a marker seen by one view only keeps that label if the
-   detection lies within the gate, and its 3D estimate is moved onto the ray;
-4. update positions, velocities and the rigid bodies; a body lost for a few
-   frames is found again by fitting its measured shape to epipolar candidates.
+   gate around its projection (unique assignment), and drop a view whose detection
+   is much further from the prediction than the marker's other views';
+3. triangulate each marker from its views, dropping views that disagree
+   (capture.triangulate); refuse a point that lands further from its prediction than
+   a face can accelerate in one frame (a reflection on an epipolar line), or whose
+   distances to its body's other markers break the body's shape;
+4. a marker left with one view keeps the one nearest its prediction, and a second
+   view is looked for on that view's epipolar line near the prediction;
+5. fit each rigid body's pose to its reconstructed markers (points) and its
+   single-view markers (rays) (capture.bodies): single views the body cannot meet
+   are refused, unseen markers are put where the body says;
+6. a body lost for a few frames is found again by fitting its measured shape to
+   epipolar candidates.
 
 Frames that arrive before identification succeeds are kept (detections only,
 small) and tracked backwards from the first identified frame.
