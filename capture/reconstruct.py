@@ -119,7 +119,7 @@ def _worker(path: Path, per_frame: Callable[[np.ndarray], Any], out: queue.Queue
 
 
 def per_frame_in_step(paths: Sequence[Path], per_frame: Callable[[np.ndarray], Any],
-                      depth: int = 8) -> Iterator[tuple[float, list]]:
+                      depth: int = 3) -> Iterator[tuple[float, list]]:
     """(time of the first camera's frame, [per_frame(image) of each camera]), frame after frame.
 
     Each video is decoded, and `per_frame` applied, in its own thread (PyAV and OpenCV
