@@ -95,6 +95,11 @@ def solve_normal_equations(entries: np.ndarray) -> np.ndarray:
     return out
 
 
+#: Points solved together: blocks that stay in cache, and matrix products small enough
+#: that the BLAS does not spread them over threads (which stalls on a busy machine).
+BLOCK_POINTS = 16384
+
+
 def triangulate_normalized(projections: np.ndarray, xn: np.ndarray, weights: np.ndarray,
                            focal: np.ndarray | None = None, reweight_iterations: int = 2,
                            basis_t: np.ndarray | None = None) -> np.ndarray:
@@ -111,13 +116,26 @@ def triangulate_normalized(projections: np.ndarray, xn: np.ndarray, weights: np.
     if basis_t is None:
         basis_t = np.ascontiguousarray(normal_equation_basis(projections).reshape(n_cams * 4, 9).T)
     focal2 = np.ones(n_cams) if focal is None else np.asarray(focal, dtype=float) ** 2
-    seen = np.asarray(weights) > 0
+    weights = np.asarray(weights, dtype=float)
+    out = np.empty((n_points, 3))
+    for start in range(0, n_points, BLOCK_POINTS):
+        block = slice(start, min(start + BLOCK_POINTS, n_points))
+        out[block] = _solve_block(projections, basis_t, focal2, xn[:, block], weights[:, block],
+                                  reweight_iterations)
+    return out
+
+
+def _solve_block(projections: np.ndarray, basis_t: np.ndarray, focal2: np.ndarray, xn: np.ndarray,
+                 weights: np.ndarray, reweight_iterations: int) -> np.ndarray:
+    """`triangulate_normalized` for one block of points: (n, 3)."""
+    n_cams, n_points = xn.shape[:2]
+    seen = weights > 0
     x = np.where(seen, xn[..., 0], 0.0)
     y = np.where(seen, xn[..., 1], 0.0)
     r2 = x * x + y * y
     w0 = np.where(seen, weights * focal2[:, None], 0.0)
     depth_rows, depth_offset = projections[:, 2, :3], projections[:, 2, 3][:, None]
-    # features in component-major layout (C, 4, N): rows (w r2, -w x, -w y, w) per camera
+    # features in component-major layout (C, 4, n): rows (w r2, -w x, -w y, w) per camera
     features = np.empty((n_cams, 4, n_points))
     X = None
     for _ in range(1 + max(int(reweight_iterations), 0)):
