@@ -43,7 +43,7 @@ def skfuzzy_outputs(system, error: np.ndarray, rate: np.ndarray) -> np.ndarray:
     return np.asarray(sim.output[system.gain.name], dtype=float)
 
 
-def test_inputs(system) -> tuple[np.ndarray, np.ndarray]:
+def cross_check_inputs(system) -> tuple[np.ndarray, np.ndarray]:
     """>= 1000 input pairs: every pair of MF peaks and universe edges, peaks with off-grid and
     out-of-range partners, points just beside peaks, random points, far out of range."""
     rng = np.random.default_rng(7)
@@ -65,7 +65,7 @@ def system():
 
 @pytest.fixture(scope="module")
 def reference(system):
-    e, r = test_inputs(system)
+    e, r = cross_check_inputs(system)
     return e, r, skfuzzy_outputs(system, e, r)
 
 
