@@ -3,6 +3,13 @@
 Read from a TOML file (default `data/markers.toml`). Positions there are in the
 jaw model's anatomical frame (+x left, +y posterior, +z superior, mm); here they
 are converted to jawlab's frame (x anterior, y left, z superior) in metres.
+
+A file says what its positions are (`layout`): "nominal", a layout to place markers
+by (data/markers.toml; a subject's markers then sit a millimetre or two off it), or
+"digitised", where the markers were measured to sit on one subject relative to the
+anatomy (a probe or a scan at set-up; a session's own SESSION/markers.toml). The
+pipeline places the anatomical frame by these positions, so which one it had
+decides how well that frame is known.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import numpy as np
 from .errors import InputError
 
 BODIES = ("skull", "mandible")
+LAYOUTS = ("nominal", "digitised")
 
 
 def jaw_model_to_jawlab(points_mm: np.ndarray) -> np.ndarray:
@@ -27,6 +35,12 @@ def jaw_model_to_jawlab(points_mm: np.ndarray) -> np.ndarray:
     return np.stack([-p[..., 1], p[..., 0], p[..., 2]], axis=-1) * 1e-3
 
 
+def jawlab_to_jaw_model(points_m: np.ndarray) -> np.ndarray:
+    """Inverse of `jaw_model_to_jawlab`: points (..., 3) in jawlab's frame, m, to the jaw model's, mm."""
+    p = np.asarray(points_m, dtype=float) * 1e3
+    return np.stack([p[..., 1], -p[..., 0], p[..., 2]], axis=-1)
+
+
 @dataclass(frozen=True)
 class MarkerSet:
     """Markers in a fixed order.
@@ -34,7 +48,8 @@ class MarkerSet:
     names: (M,) marker names; bodies: (M,) "skull" or "mandible";
     positions: (M, 3) nominal positions in jawlab's anatomical frame, metres;
     diameters: (M,) marker diameters, metres; reference_point: (3,) the mandibular
-    point whose translation the jaw pose reports, metres, same frame.
+    point whose translation the jaw pose reports, metres, same frame; layout: "nominal"
+    or "digitised" (see the module docstring), layout_note: how they were obtained.
     """
 
     names: tuple[str, ...]
@@ -43,6 +58,12 @@ class MarkerSet:
     diameters: np.ndarray
     reference_point: np.ndarray
     reference_name: str = "lower incisor"
+    layout: str = "nominal"
+    layout_note: str = ""
+
+    @property
+    def digitised(self) -> bool:
+        return self.layout == "digitised"
 
     def __len__(self) -> int:
         return len(self.names)
@@ -56,9 +77,17 @@ def load_marker_set(path: str | Path) -> MarkerSet:
     """Read and validate a marker-set TOML file."""
     path = Path(path)
     try:
-        doc = tomllib.loads(path.read_text())
+        text = path.read_text()
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
+    return parse_marker_set(text, str(path))
+
+
+def parse_marker_set(text: str, source: str) -> MarkerSet:
+    """Validate marker-set TOML text (the format of data/markers.toml); errors name `source`."""
+    path = source
+    try:
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML ({exc})") from None
     if doc.get("units", "mm") != "mm" or doc.get("frame", "jaw-model") != "jaw-model":
@@ -91,6 +120,9 @@ def load_marker_set(path: str | Path) -> MarkerSet:
     ref = doc.get("reference_point")
     if ref is None or len(ref) != 3:
         raise InputError(f"{path}: 'reference_point' must be 3 numbers (mm, jaw-model frame)")
+    layout = doc.get("layout", "nominal")
+    if layout not in LAYOUTS:
+        raise InputError(f"{path}: 'layout' must be {' or '.join(repr(v) for v in LAYOUTS)}, not {layout!r}")
     return MarkerSet(
         names=tuple(names),
         bodies=tuple(bodies),
@@ -98,4 +130,28 @@ def load_marker_set(path: str | Path) -> MarkerSet:
         diameters=np.array(diameters) * 1e-3,
         reference_point=jaw_model_to_jawlab(np.array(ref)),
         reference_name=str(doc.get("reference_name", "reference point")),
+        layout=layout,
+        layout_note=str(doc.get("layout_note", "")),
     )
+
+
+def _toml_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", " ") + '"'
+
+
+def marker_set_toml(marker_set: MarkerSet, comment: str = "") -> str:
+    """The marker set as TOML text in the format `parse_marker_set` reads (positions in
+    the jaw model's frame, mm, to 0.1 µm); `comment` lines head the file."""
+    mm = lambda v: "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
+    lines = [f"# {line}".rstrip() for line in comment.splitlines()]
+    lines += ['units = "mm"', 'frame = "jaw-model"   # +x left, +y posterior, +z superior',
+              f"layout = {_toml_string(marker_set.layout)}"]
+    if marker_set.layout_note:
+        lines.append(f"layout_note = {_toml_string(marker_set.layout_note)}")
+    lines += [f"reference_point = {mm(jawlab_to_jaw_model(marker_set.reference_point))}",
+              f"reference_name = {_toml_string(marker_set.reference_name)}"]
+    for name, body, p, d in zip(marker_set.names, marker_set.bodies, jawlab_to_jaw_model(marker_set.positions),
+                                marker_set.diameters):
+        lines += ["", "[[marker]]", f"name = {_toml_string(name)}", f"body = {_toml_string(body)}",
+                  f"position = {mm(p)}", f"diameter = {d * 1e3:.4g}"]
+    return "\n".join(lines) + "\n"

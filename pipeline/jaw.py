@@ -4,28 +4,27 @@ the mandible's 6 DOF relative to the skull, from the rest pose (paper Table III)
 Frames. Both {H} and {M} are jawlab's anatomical frame (x anterior, y left, z superior,
 DESIGN.md) carried by their bone: at rest, with the mouth closed, they coincide, as in
 the jaw model where one frame serves skull and mandible. They are tied to the anatomy
-through the marker set's nominal positions (data/markers.toml).
+through the marker set's positions: the session's own, digitised on the subject at
+set-up (SESSION/markers.toml), or else the nominal layout (data/markers.toml).
 
-Templates (how the rest segment defines them). A real subject's markers sit off their
-nominal positions by millimetres, so the nominal positions are not used as the bodies'
-templates directly (a template that does not match the markers would bend every fit).
-Instead:
+Templates (how the rest segment defines them). A real subject's markers sit off the
+marker set's positions (by millimetres off a nominal layout, by the digitising error off
+a digitised one), so those positions are not used as the bodies' templates directly (a
+template that does not match the markers would bend every fit). Instead:
 1. during the rest segment the head may move but the jaw is closed, so all markers
    form one rigid body: their mean shape over the rest frames (generalised Procrustes,
    `rigid.mean_shape`) is the subject's own marker geometry;
-2. one least-squares rigid fit of the nominal positions onto that shape (all markers,
-   skull and mandible together) places the anatomical frame in it;
+2. one least-squares rigid fit of the marker set's positions onto that shape (all
+   markers, skull and mandible together) places the anatomical frame in it;
 3. each body's template is its markers' part of the shape, expressed in that frame.
-So the fits use the subject's real marker geometry, the anatomical frame is the best
-match of the nominal layout (its error is the markers' placement error averaged over
-all of them, reported as `anatomy_rms_m`), and at rest {M} = {H} exactly: the jaw pose
-is zero there by construction, not by subtracting a measured rest pose.
-That frame error is the limit of this method: it tilts the rotation axis, so rx and rz
-pick up about (frame tilt x ry). With 1.5 mm placement error per axis the tilt is about
-1 deg: over 20 random placements with exact markers and 11 deg of opening, the RMS error
-of rx was 0.075 deg on average and up to 0.14 deg. Where a lab has
-measured where the markers sit on the subject (digitised against anatomical landmarks),
-those positions belong in the session's marker set, and the frame is then exact.
+So the fits use the subject's real marker geometry, and at rest {M} = {H} exactly: the
+jaw pose is zero there by construction, not by subtracting a measured rest pose. The
+anatomical frame is as good as the positions it was fitted from: their mismatch
+(`anatomy_rms_m`) tilts it, and a tilted frame tilts the rotation axis, so rx and rz pick
+up about (frame tilt x ry). With the nominal layout and 1.5 mm placement error per axis
+the tilt is about 1 deg, and at 14 deg of opening rx or rz was off by more than 0.1 deg
+RMS for 6 of 30 subjects; with the markers digitised to 0.3 mm it is a fifth of that.
+pipeline/anatomy.py says how large the error is expected to be, for the report.
 
 Jaw pose. With {H} and {M} fitted in the world every frame (R_H, t_H), (R_M, t_M), the
 mandible in the skull frame is R = R_H^T R_M, t = R_H^T (t_M - t_H). The pose reported
@@ -72,8 +71,8 @@ class BodyTemplates:
     """Each body's markers in the anatomical frame (m), from the rest segment.
 
     skull / mandible: (K, 3) templates, in the order of skull_names / mandible_names;
-    anatomy_rms_m: RMS distance between the nominal positions and the subject's markers
-    after the best rigid fit (how far this subject's markers sit off the nominal layout);
+    anatomy_rms_m: RMS distance between the marker set's positions and the subject's markers
+    after the best rigid fit (how far this subject's markers sit off them);
     rest_frames: number of rest frames used.
     """
 

@@ -2,7 +2,11 @@
 
 SESSION is a session folder (videos and calibration: reconstructed by `capture`), a
 C3D file (markers exported by Vicon or Qualisys, labels mapped onto the marker set), or
-a markers.parquet written before (the stages below are run again on its markers).
+a markers.parquet written before (the stages below are run again on its markers, with
+the marker set recorded in its metadata).
+The marker set places the anatomical frame: a session's own (digitised on the subject,
+SESSION/markers.toml) or, for a session naming none and for a C3D file, the nominal
+layout of data/markers.toml; the report says which and what it costs (pipeline/anatomy.py).
 The stages, each a module of pipeline/:
   markers -> gaps (fill) -> jaw (skull and mandible frames, pose from rest)
   -> filters (the paper's moving average, chewing-frequency check) -> workspace
@@ -21,16 +25,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from capture.markerset import MarkerSet, load_marker_set
+from capture.markerset import MarkerSet, load_marker_set, marker_set_toml, parse_marker_set
 from capture.trajectories import MarkerTrajectories
 
-from . import filters, gaps, harmonics, jaw, muscles, tables, workspace
+from . import anatomy, filters, gaps, harmonics, jaw, muscles, tables, workspace
 from .errors import InputError
 from .files import parquet_metadata
 from .paths import DATA_DIR
 from .process_config import ProcessingConfig, load_processing_config
 from .progress import progress, stage
 
+DEFAULT_MARKER_SET = DATA_DIR / "markers.toml"
 OUTPUT_FILES = ("markers.parquet", "jaw_pose_raw.parquet", "jaw_pose.parquet", "workspace.csv", "muscles.parquet")
 
 
@@ -63,6 +68,8 @@ class ProcessResult:
     dropped: np.ndarray | None = None     # (F, M) samples dropped as at odds with their body's shape
     missing: list[tuple[float, float, int]] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    marker_set_source: str = ""           # where the marker set came from (a path, or what recorded it)
+    frame: anatomy.FrameAccuracy | None = None  # how well the anatomical frame is known, its cost
 
     @property
     def largest_change(self) -> dict:
@@ -96,8 +103,11 @@ def muscle_pose_of(pose_raw: np.ndarray, pose: np.ndarray, rate_hz: float,
 
 
 def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_set: muscles.MuscleSet,
-                    config: ProcessingConfig, source: str, rest_s: tuple[float, float] | None = None) -> ProcessResult:
-    """Run the stages on labelled 3D markers (any order of names; the set's markers must be there)."""
+                    config: ProcessingConfig, source: str, rest_s: tuple[float, float] | None = None,
+                    marker_set_source: str = "") -> ProcessResult:
+    """Run the stages on labelled 3D markers (any order of names; the set's markers must be there).
+
+    `marker_set_source` names where the marker set came from, for the report."""
     index = jaw.check_markers(markers.names, marker_set, source)
     markers = markers.select([markers.names[i] for i in index])
     n = markers.n_frames
@@ -128,6 +138,7 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
     missing = jaw.missing_stretches(pose_raw, time_s)
     if np.isnan(pose_raw).all():
         raise InputError(f"{source}: the skull or the mandible cannot be fitted in any frame")
+    frame = anatomy.frame_accuracy(marker_set, templates.anatomy_rms_m, R, t)
 
     stage(f"{source}: smoothing")
     warnings = []
@@ -154,7 +165,7 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
     return ProcessResult(source, marker_set, markers, filled, templates, poses, time_s, pose_raw, pose, rest,
                          (float(start), float(duration)),
                          rate, chewing, description, table, muscle_set, lengths, muscle_source, part_lengths, fits,
-                         global_fits, changes, dropped, missing, warnings)
+                         global_fits, changes, dropped, missing, warnings, marker_set_source, frame)
 
 
 # --- writing -----------------------------------------------------------------------------------
@@ -169,7 +180,16 @@ def _pose_metadata(result: ProcessResult, smoothed: bool) -> dict[str, str]:
         "ry_sign": workspace.SIGN_NOTE,
         "rest_segment_s": json.dumps([float(result.time_s[result.rest][0]), float(result.time_s[result.rest][-1])]),
         "templates": "each body's markers from the rest segment's mean shape, placed by a rigid fit of the "
-                     f"nominal marker set (nominal-to-subject RMS {result.templates.anatomy_rms_m * 1e3:.2f} mm)",
+                     f"marker set's positions (layout {ms.layout}; fit RMS {result.templates.anatomy_rms_m * 1e3:.2f} mm)",
+        "marker_set_source": result.marker_set_source,
+        "anatomical_frame": anatomy.statement(result.frame, result.marker_set_source or "marker set"),
+        "anatomical_frame_expected_rms": json.dumps({
+            "layout": result.frame.layout, "marker_rms_mm": round(result.frame.marker_rms_m * 1e3, 4),
+            "tilt_deg": round(float(np.degrees(result.frame.tilt_rad)), 4),
+            "shift_mm": round(result.frame.shift_m * 1e3, 4),
+            **{f"{c}_mm": round(float(v) * 1e3, 4) for c, v in zip(jaw.POSE_COLUMNS[:3], result.frame.expected_rms[:3])},
+            **{f"{c}_deg": round(float(np.degrees(v)), 4) for c, v in zip(jaw.POSE_COLUMNS[3:], result.frame.expected_rms[3:])},
+        }),
         "source": result.source,
         "rate_hz": f"{result.rate_hz:.9g}",
         "missing": json.dumps(result.missing),
@@ -187,6 +207,9 @@ def write_results(result: ProcessResult, out_dir: str | Path) -> list[Path]:
     paths = [out / name for name in OUTPUT_FILES]
     tables.write_markers(paths[0], result.markers, {
         "source": result.source, "marker_set": json.dumps(list(result.marker_set.names)),
+        # the whole marker set (reused when this file is processed again) and where it came from
+        "marker_set_toml": marker_set_toml(result.marker_set, f"marker set of {result.source}"),
+        "marker_set_source": result.marker_set_source,
         "rest_s": json.dumps(list(result.rest_s)),  # (start, duration): reused when this file is processed again
         "gaps": json.dumps(result.filled.summary()),
         "dropped": json.dumps({n: int(c) for n, c in zip(result.marker_set.names, result.dropped.sum(axis=0)) if c}
@@ -217,8 +240,8 @@ def write_results(result: ProcessResult, out_dir: str | Path) -> list[Path]:
 def report_lines(result: ProcessResult) -> list[str]:
     """What a user reads after `jawlab process`: gaps, missing poses, smoothing, workspace, muscles."""
     lines = [f"{result.source}: {result.markers.n_frames} frames at {result.rate_hz:g} Hz, "
-             f"{len(result.marker_set)} markers; rest segment {result.rest.sum()} frames; "
-             f"markers sit {result.templates.anatomy_rms_m * 1e3:.2f} mm RMS off the nominal layout"]
+             f"{len(result.marker_set)} markers; rest segment {result.rest.sum()} frames",
+             anatomy.statement(result.frame, result.marker_set_source or "marker set")]
     if result.dropped is not None and result.dropped.any():
         counts = result.dropped.sum(axis=0)
         lines.append("dropped as at odds with their body's shape (a wrong label?): " + ", ".join(
@@ -265,6 +288,17 @@ def c3d_markers(path: Path, marker_set: MarkerSet, config: ProcessingConfig) -> 
     return read_c3d(path, mapping, required=marker_set.names)
 
 
+def recorded_marker_set(path: Path, meta: dict[str, str]) -> tuple[MarkerSet, str]:
+    """The marker set a markers.parquet was processed with (its `marker_set_toml` metadata) and
+    where it came from; the default (nominal) one for a file that records none."""
+    text = meta.get("marker_set_toml")
+    if text is None:
+        return load_marker_set(DEFAULT_MARKER_SET), str(DEFAULT_MARKER_SET)
+    marker_set = parse_marker_set(text, f"{path} (metadata 'marker_set_toml')")
+    origin = meta.get("marker_set_source") or "unknown"
+    return marker_set, f"{origin}, as recorded in {path.name}"
+
+
 def session_markers(folder: Path):
     """A session folder's reconstructed markers, the session, and the labelled 2D detections
     (F, C, M, 2) they came from (shown in process.rrd). Calibrates first when the folder has
@@ -290,26 +324,28 @@ def run(args) -> int:
     config = load_processing_config()
     muscle_set = muscles.load_muscles(DATA_DIR / "muscles.toml")
     session, pixels = None, None  # the session folder and its 2D detections, for the recording
+    ms_source = str(DEFAULT_MARKER_SET)
     if source.is_file() and source.suffix.lower() == ".c3d":
-        marker_set = load_marker_set(DATA_DIR / "markers.toml")
+        marker_set = load_marker_set(DEFAULT_MARKER_SET)
         markers = c3d_markers(source, marker_set, config)
         rest = None
         out = Path(args.out) if args.out is not None else source.with_suffix("") / "out"
     elif source.is_file() and source.suffix.lower() == ".parquet":
         # Markers reconstructed before (a markers.parquet): run the stages again on them.
-        marker_set = load_marker_set(DATA_DIR / "markers.toml")
         markers = tables.read_markers(source)
-        saved = parquet_metadata(source).get("rest_s")
+        meta = parquet_metadata(source)
+        marker_set, ms_source = recorded_marker_set(source, meta)
+        saved = meta.get("rest_s")
         rest = tuple(json.loads(saved)) if saved else None
         out = Path(args.out) if args.out is not None else source.parent
     elif source.is_dir():
         markers, session, pixels = session_markers(source)
-        marker_set = session.marker_set
+        marker_set, ms_source = session.marker_set, str(session.marker_set_path)
         rest = getattr(session, "rest_s", None)
         out = Path(args.out) if args.out is not None else source / "out"
     else:
         raise InputError(f"{source}: not a session folder, a .c3d file or a markers.parquet file")
-    result = process_markers(markers, marker_set, muscle_set, config, str(source), rest)
+    result = process_markers(markers, marker_set, muscle_set, config, str(source), rest, ms_source)
     stage(f"writing {out}")
     written = write_results(result, out)
     # Rerun recording (pipeline.rerun_log), written last: complete or absent.

@@ -13,7 +13,8 @@ session.toml:
     subject = "S1"
     rate_hz = 100.0
     cameras = ["cam0", "cam1", "cam2"]
-    marker_set = "markers.toml"          # relative to the session folder
+    marker_set = "markers.toml"          # optional, relative to the session folder: the marker
+                                         # set digitised on this subject; absent: data/markers.toml
     [rest]                               # optional: the closed-mouth segment
     start_s = 0.0
     duration_s = 1.0
@@ -26,6 +27,11 @@ Every problem raises InputError with one line naming the file: a missing file, a
 video that is truncated or unreadable, cameras whose videos differ in frame count or
 rate (or disagree with rate_hz), a calibration whose image size is not its video's,
 a session with fewer than two cameras.
+
+The marker set places the anatomical frame (pipeline/jaw.py): a session measured on its
+subject carries its own (SESSION/markers.toml, layout "digitised"); a session that names
+none gets the nominal layout of data/markers.toml, and the process report says what that
+costs (pipeline/anatomy.py).
 """
 
 from __future__ import annotations
@@ -40,8 +46,10 @@ from capture.markerset import MarkerSet, load_marker_set
 from capture.video import VideoInfo, probe
 
 from .errors import InputError
+from .paths import DATA_DIR
 
 SESSION_FILE = "session.toml"
+DEFAULT_MARKER_SET = DATA_DIR / "markers.toml"
 CAMERAS_FILE = "cameras.toml"
 
 
@@ -153,9 +161,14 @@ def load_session(folder: str | Path, need_videos: bool = True) -> Session:
     if len(set(cameras)) != len(cameras):
         raise InputError(f"{path}: camera names must be unique")
     ms_name = doc.get("marker_set")
-    if not isinstance(ms_name, str):
+    if ms_name is None:
+        ms_path = DEFAULT_MARKER_SET
+    elif not isinstance(ms_name, str) or not ms_name:
         raise InputError(f"{path}: 'marker_set' must name the marker-set TOML file")
-    ms_path = (root / ms_name).resolve()
+    else:
+        ms_path = (root / ms_name).resolve()
+        if not ms_path.is_file():
+            raise InputError(f"{ms_path}: no such file ('marker_set' of {SESSION_FILE})")
     marker_set = load_marker_set(ms_path)
     rest = doc.get("rest")
     rest_s = None

@@ -3,7 +3,10 @@
 The subject file overrides data/synth.toml (the virtual rig's defaults), table by
 table. The session folder is written whole or not at all (pipeline.files.atomic_dir):
 
-    session.toml, markers.toml (the marker set used), videos/<cam>.mp4, calibration/<cam>.mp4
+    session.toml, videos/<cam>.mp4, calibration/<cam>.mp4
+    markers.toml               the session's marker set: where the lab digitised the markers on
+                               this subject (true positions + [face] digitising_error_mm, layout
+                               "digitised"); with [face] digitise = false, the nominal set used
     truth/markers.parquet      true 3D marker centres, columns of markers.parquet
                                (reproj_px 0, n_views = cameras that truly see the marker)
     truth/jaw_pose.parquet     true jaw pose, columns of jaw_pose.parquet (DESIGN.md convention)
@@ -27,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from capture.markerset import load_marker_set
+from capture.markerset import load_marker_set, marker_set_toml
 from capture.synth.session import SessionTruth, render_session
 from capture.synth.subject import SubjectSpec, subject_spec
 
@@ -173,7 +176,13 @@ def synthesize(subject_file: str | Path, out: str | Path) -> SessionTruth:
     ticks = iter(progress(range(total), total, f"rendering {spec.subject}"))
     with atomic_dir(out) as tmp:
         truth = render_session(spec, marker_set, tmp, lambda: next(ticks, None))
-        shutil.copyfile(ms_path, tmp / "markers.toml")
+        if spec.digitise:
+            write_text(tmp / "markers.toml", marker_set_toml(truth.digitised, (
+                f"Marker set of session {spec.subject}: where the markers sit on this subject, digitised at set-up\n"
+                f"(virtual rig: the true positions, truth/face.toml, off by {spec.digitising_error_m * 1e3:g} mm "
+                f"per axis; nominal layout: {ms_path.name}).\nPositions in the jaw model's frame, mm.")))
+        else:
+            shutil.copyfile(ms_path, tmp / "markers.toml")
         write_text(tmp / "session.toml", session_toml(spec, subject_file))
         stage(f"writing {out / 'truth'}")
         write_truth(tmp, truth)

@@ -7,7 +7,7 @@ the outline of the face drawn behind the markers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -55,6 +55,20 @@ def place_markers(marker_set: MarkerSet, placement_error_m: float, rng: np.rando
     centre, axes = np.asarray(centre, float), np.asarray(axes, float)
     return Face(marker_set.names, marker_set.bodies, positions, ellipsoid_normals(positions, centre, axes),
                 np.asarray(marker_set.diameters, float) / 2, centre, axes)
+
+
+def digitise_markers(marker_set: MarkerSet, face: Face, digitising_error_m: float,
+                     rng: np.random.Generator) -> MarkerSet:
+    """The marker set as a lab measures it on this subject at set-up: where the markers
+    really sit (face.positions) off by N(0, error^2) per axis, layout "digitised".
+
+    This is an input the lab has (a probe or scan against anatomical landmarks), unlike
+    the placement error itself; the truth stays with the rig.
+    """
+    error = digitising_error_m * rng.standard_normal(face.positions.shape)
+    note = (f"virtual rig: the subject's true marker positions digitised with {digitising_error_m * 1e3:g} mm "
+            "error per axis (sigma)")
+    return replace(marker_set, positions=face.positions + error, layout="digitised", layout_note=note)
 
 
 def marker_world(face: Face, head_R: np.ndarray, head_t: np.ndarray, jaw_R: np.ndarray,

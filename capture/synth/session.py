@@ -26,7 +26,7 @@ from ..markerset import MarkerSet
 from ..trajectories import MarkerTrajectories
 from ..video import VideoWriter
 from . import motion as mo
-from .face import Face, marker_world, place_markers
+from .face import Face, digitise_markers, marker_world, place_markers
 from .render import (NoiseSource, compose, draw_board, draw_discs, ellipse_shape, face_layer, gain_map, pixel_rays,
                      room_layer, shift_layer, sphere_discs)
 from .rig import build_rig, move_rig
@@ -59,6 +59,7 @@ class SessionTruth:
     spurious: np.ndarray
     board_poses: np.ndarray
     board_visible: np.ndarray
+    digitised: MarkerSet | None = None
     meta: dict = field(default_factory=dict)
 
 
@@ -163,16 +164,21 @@ def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> SessionPlan:
     """The session's geometry and truth: rig, motion, marker positions, visibility, board path.
 
     Random streams are split by purpose (placement, motion, occlusions, board, drawing per
-    camera), so a change in how a camera draws does not move the truth.
+    camera, digitising), so a change in how a camera draws does not move the truth.
     """
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(6 + len(spec.rig.names))]
+    n_cams = len(spec.rig.names)
+    # SeedSequence children do not depend on how many are spawned: the digitising stream,
+    # added last, left every other stream (and so the truth of a seed) as it was.
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(7 + n_cams)]
     rng_face, rng_head, rng_jaw, rng_occ, rng_board, rng_amp = streams[:6]
+    rng_digitise = streams[6 + n_cams]
     rs = spec.rig
     F, C = spec.n_frames, len(rs.names)
     time_s = np.arange(F) / spec.rate_hz
 
     # the world: lab frame L = anatomical axes at rest, origin at the markers' centre
     face = place_markers(marker_set, spec.placement_error_m, rng_face, spec.face_centre_m, spec.face_axes_m)
+    digitised = digitise_markers(marker_set, face, spec.digitising_error_m, rng_digitise)
     head = mo.HeadMotion.random(np.eye(3), -face.positions.mean(0), spec.head_pivot_m, spec.head_translation_m,
                                 spec.head_rotation_rad, spec.head_frequencies_hz, rng_head)
     rig_lab = build_rig(rs.names, rs.width, rs.height, rs.focal_px, rs.principal_offset_px, rs.distortion,
@@ -247,10 +253,10 @@ def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> SessionPlan:
         rig=rig, face=face, time_s=time_s, markers=markers, jaw_pose=jaw_pose_all[mid],
         head_pose=mo.rt_to_pose(hR[mid], ht[mid]), visible=visible, occluded=occluded, pixels=pixels,
         spurious=np.zeros((0, 7)), board_poses=mo.rt_to_pose(bR_w, bt_w), board_visible=board_visible,
-        meta={"cycles": [(cy.kind, cy.start_s, cy.period_s, cy.side) for cy in jaw.cycles]},
+        digitised=digitised, meta={"cycles": [(cy.kind, cy.start_s, cy.period_s, cy.side) for cy in jaw.cycles]},
     )
     return SessionPlan(truth, spec, centres_l, shapes_l, radii_l, amp_l, seen, hR[mid] @ face.centre + ht[mid],
-                 hR[mid][0], bR_w, bt_w, streams[6:])
+                 hR[mid][0], bR_w, bt_w, streams[6:6 + n_cams])
 
 
 def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable | None) -> list[list[float]]:

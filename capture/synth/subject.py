@@ -107,6 +107,8 @@ class SubjectSpec:
     rate_hz: float
     codec: str
     placement_error_m: float
+    digitise: bool              # write the subject's digitised marker set into the session
+    digitising_error_m: float   # per axis, sigma: how well the set-up measured each marker
     face_centre_m: np.ndarray
     face_axes_m: np.ndarray
     max_view_angle_rad: float
@@ -213,6 +215,9 @@ def subject_spec(doc: dict, source: str, base_dir: Path | None = None) -> Subjec
     if board.columns < 3 or board.rows < 3 or board.columns == board.rows:
         raise InputError(f"{source}: 'calibration.inner_corners' must be two different counts >= 3 "
                          "(a square board has no unique orientation)")
+    for key in ("face.placement_error_mm", "face.digitising_error_mm"):
+        if r.get(key, default=0.0) < 0:
+            raise InputError(f"{source}: '{key}' must not be negative")
     duration = r.positive("session.duration_s")
     rest = motion.rest_s
     if not 0 <= rest < duration:
@@ -221,6 +226,8 @@ def subject_spec(doc: dict, source: str, base_dir: Path | None = None) -> Subjec
         subject=r.get("subject", str), seed=r.get("seed", int), duration_s=duration,
         rate_hz=r.positive("session.rate_hz"), codec=r.get("session.codec", str),
         placement_error_m=r.get("face.placement_error_mm") * 1e-3,
+        digitise=r.get("face.digitise", bool, default=True),
+        digitising_error_m=r.get("face.digitising_error_mm", default=0.0) * 1e-3,
         face_centre_m=jaw_model_to_jawlab(r.get("face.centre_mm", list, 3)), face_axes_m=r.get("face.axes_mm", list, 3) * 1e-3,
         max_view_angle_rad=deg(r.positive("face.max_view_angle_deg")),
         motion=motion,

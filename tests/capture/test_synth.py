@@ -226,3 +226,46 @@ def test_truth_tables_have_the_pipeline_columns(rendered_session):
     rig = Rig.from_toml(folder / "truth" / "cameras.toml")
     px = rig.project(truth.markers.positions)  # (C, F, M, 2)
     np.testing.assert_allclose(np.transpose(px, (1, 0, 2, 3)), truth.pixels, atol=1e-6)
+
+
+def test_digitised_marker_set_is_the_true_positions_within_the_digitising_error(samples):
+    """What the lab measures at set-up: where the rig put the markers, off by the configured error;
+    the truth does not depend on it (its own random stream)."""
+    from capture.markerset import marker_set_toml, parse_marker_set
+
+    diffs = []
+    for spec, ms_path in samples:
+        ms = load_marker_set(ms_path)
+        assert spec.digitise and spec.digitising_error_m == pytest.approx(0.3e-3)
+        truth = plan_session(spec, ms).truth
+        d = truth.digitised
+        assert d.layout == "digitised" and d.names == ms.names and d.bodies == ms.bodies
+        np.testing.assert_array_equal(d.reference_point, ms.reference_point)  # the same anatomical point
+        diffs.append(d.positions - truth.face.positions)
+        # far closer to where the markers are than the nominal layout (1.5-2 mm placement error)
+        assert np.sqrt(np.mean(diffs[-1] ** 2)) < 0.5 * np.sqrt(np.mean((ms.positions - truth.face.positions) ** 2))
+        exact = plan_session(dataclasses.replace(spec, digitising_error_m=0.0), ms).truth
+        np.testing.assert_array_equal(exact.digitised.positions, truth.face.positions)
+        np.testing.assert_array_equal(exact.markers.positions, truth.markers.positions)
+        np.testing.assert_array_equal(exact.jaw_pose, truth.jaw_pose)
+        # the session's markers.toml round trip (positions written to 0.1 um)
+        back = parse_marker_set(marker_set_toml(d, "digitised"), "markers.toml")
+        assert back.layout == "digitised" and back.names == d.names and back.bodies == d.bodies
+        assert np.abs(back.positions - d.positions).max() <= 0.5e-7
+        np.testing.assert_allclose(back.diameters, d.diameters)
+    per_axis = np.concatenate(diffs).ravel()  # 3 subjects x 6 markers x 3 axes
+    assert 0.2e-3 < np.sqrt(np.mean(per_axis ** 2)) < 0.4e-3  # 0.3 mm (sigma) configured
+    assert abs(per_axis.mean()) < 0.15e-3
+
+
+def test_digitising_options_are_read_and_checked(tmp_path):
+    from capture.errors import InputError
+    from pipeline.synth_session import load_subject
+
+    path = tmp_path / "s.toml"
+    path.write_text('subject = "X"\nseed = 1\n[face]\ndigitise = false\ndigitising_error_mm = 0.5\n')
+    spec, _ = load_subject(path)
+    assert spec.digitise is False and spec.digitising_error_m == pytest.approx(0.5e-3)
+    path.write_text('subject = "X"\nseed = 1\n[face]\ndigitising_error_mm = -0.1\n')
+    with pytest.raises(InputError, match=r"s\.toml: 'face\.digitising_error_mm' must not be negative"):
+        load_subject(path)

@@ -3,10 +3,13 @@ known motion; bad input gives one clear error and keeps what was written before.
 
 from __future__ import annotations
 
+import json
+import re
+
 import numpy as np
 import pytest
 
-from capture.markerset import load_marker_set
+from capture.markerset import load_marker_set, marker_set_toml, parse_marker_set
 from capture.trajectories import MarkerTrajectories
 from pipeline import cli, filters, muscles, tables, workspace
 from pipeline.files import parquet_metadata
@@ -58,6 +61,9 @@ def test_all_files_written_with_units_and_convention(processed):
     assert '"x_mm": "mm"' in meta["units"] and '"rx_deg": "deg"' in meta["units"]
     assert "moving average of 200 samples" in meta["smoothing"]
     assert "lower incisor" in meta["convention"]
+    # A markers.parquet that records no marker set is processed with the nominal layout, and says so.
+    assert "nominal marker layout" in meta["anatomical_frame"] and "data/markers.toml" in meta["anatomical_frame"]
+    assert json.loads(meta["anatomical_frame_expected_rms"])["layout"] == "nominal"
 
 
 def test_pose_matches_the_known_motion_and_the_gap_is_nan(processed, marker_set):
@@ -236,9 +242,10 @@ def test_rendered_skull_markers_missing_for_a_stretch(rendered, tmp_path, capsys
     markers = tables.read_markers(out / "markers.parquet")
     lost = (markers.time_s >= 1.2) & (markers.time_s < 1.5)
     markers.positions[lost, markers.names.index("forehead_left")] = np.nan
-    # Keep the session's rest segment, which markers.parquet carries in its metadata.
-    rest = parquet_metadata(out / "markers.parquet")["rest_s"]
-    tables.write_markers(tmp_path / "markers.parquet", markers, {"rest_s": rest})
+    # Keep the session's rest segment and marker set, which markers.parquet carries in its metadata.
+    meta = parquet_metadata(out / "markers.parquet")
+    tables.write_markers(tmp_path / "markers.parquet", markers,
+                         {k: meta[k] for k in ("rest_s", "marker_set_toml", "marker_set_source")})
     assert cli.main(["process", str(tmp_path / "markers.parquet"), "--out", str(tmp_path / "out")]) == 0
     printed = capsys.readouterr().out
     assert "no jaw pose from 1.200 to 1.490 s (30 frames)" in printed
@@ -247,3 +254,112 @@ def test_rendered_skull_markers_missing_for_a_stretch(rendered, tmp_path, capsys
     assert np.isnan(raw[lost]).all()
     keep = ~lost & np.isfinite(before).all(axis=1)
     assert np.allclose(raw[keep], before[keep], atol=1e-9)
+
+
+def test_rendered_session_uses_its_digitised_marker_set(rendered, rendered_session):
+    folder, out = rendered
+    meta = parquet_metadata(out / "jaw_pose_raw.parquet")
+    assert meta["marker_set_source"] == str(folder / "markers.toml")
+    assert "digitised on this subject" in meta["anatomical_frame"]
+    recorded = parse_marker_set(parquet_metadata(out / "markers.parquet")["marker_set_toml"], "recorded")
+    assert recorded.layout == "digitised"
+    # What was recorded is where the lab digitised the markers, not the nominal layout: within
+    # the digitising error of where the rig put them.
+    face = rendered_session.truth.face
+    assert np.abs(recorded.positions - face.positions).max() < 1.5e-3
+    assert np.sqrt(np.mean((recorded.positions - face.positions) ** 2)) < 0.6e-3
+
+
+def test_reprocessing_markers_parquet_uses_the_recorded_marker_set(rendered, tmp_path, capsys):
+    folder, out = rendered
+    again = tmp_path / "again"
+    assert cli.main(["process", str(out / "markers.parquet"), "--out", str(again)]) == 0
+    printed = capsys.readouterr().out
+    assert f"digitised on this subject ({folder / 'markers.toml'}, as recorded in markers.parquet)" in printed
+    _, before = tables.read_jaw_pose(out / "jaw_pose_raw.parquet")
+    _, raw = tables.read_jaw_pose(again / "jaw_pose_raw.parquet")
+    np.testing.assert_allclose(raw, before, atol=1e-9)  # the same frame, so the same pose
+
+
+# --- over many subjects: random marker placements from the virtual rig, true markers ------------
+
+PLACED_SUBJECT = """
+subject = "P{seed}"
+seed = {seed}
+[session]
+duration_s = 3.0
+[motion]
+rest_s = 0.8
+strokes = ["clench", "grind"]
+period_s = 0.6
+[motion.clench]
+opening_deg = 14.0        # Table III's largest opening: the frame error shows most here
+"""
+
+
+@pytest.fixture(scope="module")
+def placements(tmp_path_factory, marker_set):
+    """The virtual rig's truth for 48 subjects (seeds 100..147; default 1.5 mm placement error per
+    axis, head motion on), without rendering: (true markers, true jaw pose, digitised marker set)."""
+    from capture.synth.session import plan_session
+    from pipeline.synth_session import load_subject
+
+    folder = tmp_path_factory.mktemp("placements")
+    out = []
+    for seed in range(100, 148):
+        path = folder / f"subject_{seed}.toml"
+        path.write_text(PLACED_SUBJECT.format(seed=seed))
+        spec, ms_path = load_subject(path)
+        truth = plan_session(spec, load_marker_set(ms_path)).truth
+        # the session's markers.toml as `jawlab synth` writes it, read back as the pipeline reads it
+        digitised = parse_marker_set(marker_set_toml(truth.digitised), f"{spec.subject}/markers.toml")
+        out.append((truth.markers, truth.jaw_pose, digitised))
+    return out
+
+
+def _process_placed(markers, marker_set, config, source="placed"):
+    from pipeline.paths import DATA_DIR
+    from pipeline.process import process_markers
+
+    muscle_set = muscles.load_muscles(DATA_DIR / "muscles.toml")
+    return process_markers(markers, marker_set, muscle_set, config, source, (0.0, 0.8), source)
+
+
+def test_digitised_marker_sets_reach_the_target_over_placements(placements, config):
+    """Before filtering, within 0.2 mm and 0.1 deg RMS per DOF for every subject, not one lucky seed."""
+    worst = np.zeros(6)
+    for markers, truth, digitised in placements[:10]:
+        result = _process_placed(markers, digitised, config)
+        rms = _rms_per_dof(result.pose_raw, truth)
+        assert (rms[:3] <= 0.2).all() and (rms[3:] <= 0.1).all(), rms
+        worst = np.maximum(worst, rms)
+    assert worst[3] > 1e-3  # the digitising error is there: a frame error of its size, not zero
+
+
+def _stated_rms(report: list[str]) -> np.ndarray:
+    """The expected RMS error per DOF (mm, deg) as the report states it."""
+    line = next(l for l in report if l.startswith("anatomical frame"))
+    m = re.search(r"off by RMS x y z (\S+) (\S+) (\S+) mm, rx ry rz (\S+) (\S+) (\S+) deg", line)
+    return np.array([float(v) for v in m.groups()])
+
+
+def test_with_the_nominal_layout_the_error_is_what_the_report_says(placements, config, marker_set):
+    from pipeline.process import report_lines
+
+    measured, stated, exceeded = [], [], 0
+    for markers, truth, _ in placements:
+        result = _process_placed(markers, marker_set, config, "data/markers.toml")
+        report = report_lines(result)
+        assert any("nominal marker layout (data/markers.toml)" in l for l in report)
+        rms = _rms_per_dof(result.pose_raw, truth)
+        measured.append(rms)
+        stated.append(_stated_rms(report))
+        exceeded += bool((rms[:3] > 0.2).any() or (rms[3:] > 0.1).any())
+    measured, stated = np.array(measured), np.array(stated)
+    # The report's figure is the RMS over placements: pooled over 48 subjects it is what happened
+    # (over 200 subjects the ratio was 0.95-1.11 per DOF; 48 leave about 10 % of chance either way).
+    ratio = np.sqrt((measured ** 2).mean(0) / (stated ** 2).mean(0))
+    assert ((ratio[[0, 1, 2, 3, 5]] > 0.75) & (ratio[[0, 1, 2, 3, 5]] < 1.33)).all(), ratio
+    assert 0.5 < ratio[4] < 2, ratio  # ry: a few thousandths of a degree, printed to 0.001
+    # And it is why a session needs its digitised marker set: some subjects miss the target.
+    assert exceeded >= 3, exceeded

@@ -37,6 +37,25 @@ def test_load_the_rendered_session(rendered_session):
     assert s.rest_s == (0.0, 0.8)
     assert (s.board.columns, s.board.rows, s.board.square_m) == (9, 6, 0.015)
     assert all(p.is_file() for p in s.videos.values()) and all(p.is_file() for p in s.calibration_videos.values())
+    # its own marker set: where the markers were digitised on this subject, not the nominal layout
+    assert s.marker_set_path == rendered_session.folder / "markers.toml" and s.marker_set.layout == "digitised"
+    assert np.abs(s.marker_set.positions - truth.face.positions).max() < 1.5e-3  # 0.3 mm per axis, sigma
+
+
+def test_a_session_naming_no_marker_set_gets_the_nominal_layout(session_copy):
+    from pipeline.paths import DATA_DIR
+
+    toml = session_copy / "session.toml"
+    toml.write_text(toml.read_text().replace('marker_set = "markers.toml"\n', ""))
+    s = load_session(session_copy, need_videos=False)
+    assert s.marker_set_path == DATA_DIR / "markers.toml" and s.marker_set.layout == "nominal"
+
+
+def test_a_named_marker_set_that_is_not_there(session_copy, capsys):
+    toml = session_copy / "session.toml"
+    toml.write_text(toml.read_text().replace('marker_set = "markers.toml"', 'marker_set = "digitised.toml"'))
+    _expect_input_error(["process", str(session_copy)], session_copy, capsys, "digitised.toml", "no such file",
+                        "'marker_set' of session.toml")
 
 
 def test_synth_writes_the_layout(rendered_session):
