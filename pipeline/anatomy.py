@@ -121,8 +121,8 @@ def statement(acc: FrameAccuracy, source: str) -> str:
     """One line for the report: where the anatomical frame comes from and its expected cost."""
     e = acc.expected_rms
     cost = (f"the markers sit {acc.marker_rms_m * 1e3:.2f} mm RMS off those positions, so the frame is uncertain "
-            f"by about {np.degrees(acc.tilt_rad):.2f} deg and {acc.shift_m * 1e3:.2f} mm (1 sigma), and the jaw pose "
-            f"is expected to be off by RMS x y z {e[0] * 1e3:.3f} {e[1] * 1e3:.3f} {e[2] * 1e3:.3f} mm, "
+            f"by about {np.degrees(acc.tilt_rad):.2f} deg and {acc.shift_m * 1e3:.2f} mm (1 sigma), which alone puts the "
+            f"jaw pose off by RMS x y z {e[0] * 1e3:.3f} {e[1] * 1e3:.3f} {e[2] * 1e3:.3f} mm, "
             f"rx ry rz {np.degrees(e[3]):.3f} {np.degrees(e[4]):.3f} {np.degrees(e[5]):.3f} deg on this recording "
             "(RMS over such placements; one subject's can be 2-3 times it)")
     if acc.layout == "digitised":

@@ -135,3 +135,16 @@ def test_with_four_markers_only_the_wrong_one_is_dropped(marker_set):
     without[100:120, 4] = np.nan  # as if that marker had not been seen there
     R, t = jaw.relative_transform(jaw.body_poses(without, ms4, templates))
     assert np.allclose(pose, jaw.jaw_pose(R, t, ms4.reference_point), atol=1e-12)
+
+
+def test_digitised_positions_place_the_anatomical_frame_exactly(marker_set):
+    # The same misplaced markers: with the nominal layout the frame tilts and rx, rz pick up part
+    # of the opening; with where the markers really sit (a digitised marker set) the pose is exact.
+    import dataclasses
+
+    s = synthetic.make(marker_set, placement_sd=2e-3, noise_sd=0.0, seconds=4, seed=8)
+    nominal, templates, _ = _solve(marker_set, s)
+    assert np.degrees(np.abs(nominal - s.pose)[:, [3, 5]]).max() > 0.05
+    digitised = dataclasses.replace(marker_set, positions=s.placed, layout="digitised")
+    pose, templates, _ = _solve(digitised, s)
+    assert np.abs(pose - s.pose).max() < 1e-9 and templates.anatomy_rms_m < 1e-9
