@@ -97,3 +97,113 @@ def fit_points_and_rays(shape: np.ndarray, R: np.ndarray, t: np.ndarray, points:
     rel = p - C
     miss = np.where(rw > 0, np.linalg.norm(rel - (rel * d).sum(axis=1, keepdims=True) * d, axis=1), 0.0)
     return R, t, miss
+
+
+# ---- batched over frames (F): the same fits for a whole recording --------------------------
+
+def kabsch(reference: np.ndarray, measured: np.ndarray,
+           weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid fits of every frame, R (F, 3, 3), t (F, 3) with measured ~ R reference + t.
+
+    reference (n, 3); measured (F, n, 3); weights (F, n) >= 0 (default 1; markers with
+    weight 0 may be NaN). A frame with fewer than three weighted markers gives NaN.
+    """
+    x = np.asarray(measured, dtype=float)
+    w = np.ones(x.shape[:2]) if weights is None else np.array(weights, dtype=float)
+    w = np.where(np.isfinite(x).all(axis=-1), w, 0.0)
+    x = np.where(w[..., None] > 0, x, 0.0)
+    total = w.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        wn = w / total[:, None]
+    ca = wn @ reference                                   # (F, 3)
+    cb = np.einsum("fn,fni->fi", wn, x)
+    cov = np.einsum("fn,fni,fnj->fij", wn, x - cb[:, None], reference[None] - ca[:, None])
+    bad = ((w > 0).sum(axis=1) < 3) | ~np.isfinite(cov).all(axis=(1, 2))
+    cov[bad] = np.eye(3)
+    u, _, vt = np.linalg.svd(cov)
+    D = np.broadcast_to(np.eye(3), cov.shape).copy()
+    D[:, 2, 2] = np.where(np.linalg.det(u @ vt) < 0, -1.0, 1.0)  # a rotation, not a mirror
+    R = u @ D @ vt
+    t = cb - np.einsum("fij,fj->fi", R, ca)
+    R[bad], t[bad] = np.nan, np.nan
+    return R, t
+
+
+def mean_shape(points: np.ndarray, passes: int = 3, outlier_factor: float = 4.0) -> np.ndarray:
+    """A body's shape, (n, 3), from the frames (F, n, 3) where all its markers are known.
+
+    Procrustes mean: every frame rigidly aligned onto the current mean, then averaged;
+    frames whose RMS residual exceeds `outlier_factor` times the median (a wrong label)
+    are left out of the next pass. The shape is in the frame of the first frame given.
+    """
+    x = np.asarray(points, dtype=float)
+    shape = x[0]
+    keep = np.ones(len(x), dtype=bool)
+    for _ in range(passes):
+        R, t = kabsch(shape, x[keep])
+        aligned = np.einsum("fji,fnj->fni", R, x[keep] - t[:, None])   # R^T (x - t)
+        residual = np.sqrt(((aligned - shape) ** 2).sum(axis=-1).mean(axis=-1))
+        shape = aligned.mean(axis=0)
+        limit = outlier_factor * max(float(np.median(residual)), 1e-9)
+        kept = np.flatnonzero(keep)
+        keep[kept[residual > limit]] = False
+    return shape
+
+
+def _rotations(w: np.ndarray) -> np.ndarray:
+    """exp([w]x) of every row, (F, 3) -> (F, 3, 3) (Rodrigues)."""
+    angle = np.linalg.norm(w, axis=1)
+    safe = np.where(angle > 1e-12, angle, 1.0)
+    k = skew(w / safe[:, None])
+    s = np.where(angle > 1e-12, np.sin(angle), angle)[:, None, None]
+    c = np.where(angle > 1e-12, 1 - np.cos(angle), 0.0)[:, None, None]
+    return np.eye(3) + s * k + c * k @ k
+
+
+def pose_jacobian(q: np.ndarray) -> np.ndarray:
+    """d p / d (w, v) for markers at q (..., 3) from the rotation centre: [-[q]x, I], (..., 3, 6)."""
+    J = np.zeros(q.shape + (6,))
+    J[..., 0, 1], J[..., 0, 2] = q[..., 2], -q[..., 1]
+    J[..., 1, 0], J[..., 1, 2] = -q[..., 2], q[..., 0]
+    J[..., 2, 0], J[..., 2, 1] = q[..., 1], -q[..., 0]
+    J[..., 0, 3] = J[..., 1, 4] = J[..., 2, 5] = 1.0
+    return J
+
+
+def fit_pose_to_views(shape: np.ndarray, R: np.ndarray, t: np.ndarray, metric: np.ndarray,
+                      target: np.ndarray, iterations: int = 10, tolerance: float = 1e-10):
+    """Pose of a body in every frame from the views of its markers (Gauss-Newton from R, t).
+
+    shape (n, 3); R (F, 3, 3), t (F, 3) the starting poses; metric (F, n, 3, 3) and
+    target (F, n, 3) sum each marker's views: a view with camera centre o, unit ray d and
+    weight w adds w (I - d d^T) to the metric and w (I - d d^T) o to the target, so that
+    p^T metric p - 2 target . p is (up to a constant) the sum over the views of
+    w |distance of p from the ray|^2. With w = (f / range)^2 that is the squared
+    reprojection error in pixels, to first order. Minimised over the pose, p = R shape + t.
+
+    Returns R, t, the normal matrix H (F, 6, 6) of the last step about the markers'
+    centroid (its inverse times the pixel noise variance is the covariance of the
+    rotation, rad, and translation, m, about that centroid) and converged (F,) bool.
+    """
+    R, t = np.array(R, dtype=float), np.array(t, dtype=float)
+    n_frames = len(R)
+    converged = np.zeros(n_frames, dtype=bool)
+    H = np.full((n_frames, 6, 6), np.nan)
+    for _ in range(iterations):
+        p = np.einsum("fij,nj->fni", R, shape) + t[:, None]
+        centre = p.mean(axis=1)
+        J = pose_jacobian(p - centre[:, None])                        # (F, n, 3, 6)
+        MJ = metric @ J
+        g = np.einsum("fnij,fni->fj", MJ, p) - np.einsum("fnij,fni->fj", J, target)
+        H = np.einsum("fnki,fnkj->fij", J, MJ)
+        ok = np.isfinite(H).all(axis=(1, 2)) & (np.linalg.cond(H) < 1e12)
+        step = np.zeros((n_frames, 6))
+        if ok.any():
+            step[ok] = -np.linalg.solve(H[ok], g[ok][..., None])[..., 0]
+        dR = _rotations(step[:, :3])
+        R = dR @ R
+        t = np.einsum("fij,fj->fi", dR, t - centre) + centre + step[:, 3:]
+        converged = ok & (np.abs(step).max(axis=1) < tolerance)
+        if converged.all():
+            break
+    return R, t, H, converged

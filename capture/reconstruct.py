@@ -6,9 +6,11 @@ decode (capture.video, one thread per camera), detect the markers
 the whole image now and then and whenever a body is lost), label them
 (capture.track). Only the labelled pixels are kept, (F, C, M, 2), so memory does
 not grow with the frame size and grows with the length only by those few floats.
-Then one batched triangulation of every marker of every frame (capture.triangulate).
+Then one batched triangulation of every marker of every frame (capture.triangulate),
+and a point on its ray for a marker seen by one camera where its rigid body fixes it
+(capture.single_view).
 
-Settings come from data/reconstruct.toml ([detect], [track], [triangulate]).
+Settings come from data/reconstruct.toml ([detect], [track], [triangulate], [single_view]).
 """
 
 from __future__ import annotations
@@ -27,9 +29,10 @@ from .camera import Rig
 from .detect import DetectConfig, MarkerDetector
 from .errors import InputError
 from .markerset import MarkerSet
+from .single_view import SingleViewConfig, single_view_points
 from .track import MarkerTracker, TrackConfig
 from .trajectories import MarkerTrajectories
-from .triangulate import TriangulateConfig, triangulate
+from .triangulate import TriangulateConfig, triangulate, undistort
 from .video import probe, read_frames
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "data" / "reconstruct.toml"
@@ -44,6 +47,7 @@ class ReconstructConfig:
     detect: DetectConfig
     track: TrackConfig
     triangulate: TriangulateConfig
+    single_view: SingleViewConfig
 
 
 def load_reconstruct_config(path: str | Path | None = None) -> ReconstructConfig:
@@ -57,7 +61,8 @@ def load_reconstruct_config(path: str | Path | None = None) -> ReconstructConfig
         raise InputError(f"{path}: not valid TOML ({exc})") from None
     try:
         return ReconstructConfig(DetectConfig.from_dict(doc["detect"]), TrackConfig.from_dict(doc["track"]),
-                                 TriangulateConfig.from_dict(doc["triangulate"]))
+                                 TriangulateConfig.from_dict(doc["triangulate"]),
+                                 SingleViewConfig.from_dict(doc["single_view"]))
     except KeyError as exc:
         raise InputError(f"{path}: missing setting {exc.args[0]!r}") from None
     except (TypeError, ValueError) as exc:
@@ -200,13 +205,29 @@ def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfi
     return count
 
 
-def triangulate_labelled(rig: Rig, labelled: np.ndarray, config: TriangulateConfig):
-    """Triangulate labelled pixels (F, C, M, 2): positions (F, M, 3), RMS error (F, M), views (F, M)."""
+def triangulate_labelled(rig: Rig, labelled: np.ndarray, config: TriangulateConfig,
+                         single_view: SingleViewConfig | None = None, bodies=()):
+    """Triangulate labelled pixels (F, C, M, 2): positions (F, M, 3), RMS error (F, M), views (F, M).
+
+    With `single_view` settings and the rigid bodies (index arrays into the markers), a
+    marker seen by one camera gets the point of its ray where its body puts it, where the
+    body's fit fixes it (capture.single_view; n_views 1 there); otherwise it is a gap.
+    """
     n_frames, n_cams, n_markers = labelled.shape[:3]
     flat = labelled.transpose(1, 0, 2, 3).reshape(n_cams, n_frames * n_markers, 2)
-    tri = triangulate(rig, flat, config)
-    return (tri.points.reshape(n_frames, n_markers, 3), tri.reprojection_error.reshape(n_frames, n_markers),
-            tri.n_views.reshape(n_frames, n_markers))
+    xn = undistort(rig, flat)
+    tri = triangulate(rig, flat, config, normalized=xn)
+    positions = tri.points.reshape(n_frames, n_markers, 3)
+    reproj = tri.reprojection_error.reshape(n_frames, n_markers)
+    n_views = tri.n_views.reshape(n_frames, n_markers)
+    if single_view is not None and bodies:
+        used = tri.used.reshape(n_cams, n_frames, n_markers).transpose(1, 0, 2)
+        found = single_view_points(rig, labelled, xn.reshape(n_cams, n_frames, n_markers, 2).transpose(1, 0, 2, 3),
+                                   positions, n_views, used, bodies, single_view)
+        positions[found.frame, found.marker] = found.positions
+        reproj[found.frame, found.marker] = found.reprojection_error
+        n_views[found.frame, found.marker] = 1
+    return positions, reproj, n_views
 
 
 @dataclass
@@ -232,7 +253,8 @@ def reconstruct_views(videos, rig: Rig | None = None, marker_set: MarkerSet | No
     config = config or load_reconstruct_config()
     paths = _ordered_videos(videos, rig)
     labelled, times, rate_hz = track_videos(paths, rig, marker_set, config, progress)
-    positions, reproj, n_views = triangulate_labelled(rig, labelled, config.triangulate)
+    bodies = [marker_set.index(b) for b in dict.fromkeys(marker_set.bodies)]
+    positions, reproj, n_views = triangulate_labelled(rig, labelled, config.triangulate, config.single_view, bodies)
     trajectories = MarkerTrajectories(marker_set.names, times, positions, reproj, n_views, rate_hz)
     return Reconstruction(trajectories, labelled, tuple(rig.names))
 
@@ -244,8 +266,10 @@ def reconstruct(videos, rig: Rig | None = None, marker_set: MarkerSet | None = N
     videos: camera name -> video path, or paths in the rig's order (or a session object
     with attributes `videos`, `rig` and `marker_set`, then the other two arguments are
     omitted). Positions are in the rig's world frame (m), NaN where fewer than two views
-    agree; `reproj_px` is the RMS reprojection error over the views used, `n_views`
-    their number. `progress`, if given, wraps the frame loop:
+    agree, except a marker seen by one camera whose rigid body fixes its point on that
+    camera's ray (capture.single_view: n_views 1, `reproj_px` the distance of its detection
+    from the fitted body's marker); `reproj_px` is the RMS reprojection error over the
+    views used, `n_views` their number. `progress`, if given, wraps the frame loop:
     progress(iterable, total, label) -> iterable (pipeline.progress.progress fits).
     """
     return reconstruct_views(videos, rig, marker_set, config, progress).trajectories

@@ -74,10 +74,13 @@ def test_accepts_paths_in_rig_order(drawn_session, marker_set):
     traj = reconstruct([videos[c.name] for c in short], short, marker_set)
     error = np.linalg.norm(traj.positions - truth, axis=-1)
     jaw_right = marker_set.names.index("jaw_right")
-    gap = np.zeros_like(error, dtype=bool)
-    gap[60:90, jaw_right] = True  # only camera 0 sees it then: no 3D point
-    assert np.isnan(traj.positions[gap]).all() and (traj.n_views[gap] == 0).all()
-    assert np.nanmax(error[~gap]) < 1e-3
+    one = np.zeros_like(error, dtype=bool)
+    one[60:90, jaw_right] = True
+    # only camera 0 sees it then: a point on that camera's ray, where the mandible's other
+    # two (triangulated) markers put it (capture.single_view), worse along the ray
+    assert (traj.n_views[one] == 1).all() and (traj.n_views[~one] == 2).all()
+    assert error[one].max() < 1e-3 and np.sqrt(np.mean(error[one] ** 2)) <= 0.3e-3
+    assert error[~one].max() < 1e-3
 
 
 def test_one_camera_is_refused(drawn_session, marker_set):
