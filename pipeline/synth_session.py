@@ -193,7 +193,8 @@ def run(args) -> int:
     truth = synthesize(args.subject, args.out)
     F, C, _ = truth.visible.shape
     seen2 = (truth.visible.sum(1) >= 2).mean()
+    ms = tomllib.loads((Path(args.out) / "markers.toml").read_text()).get("layout", "nominal")
     print(f"{args.out}: {F} frames x {C} cameras ({', '.join(truth.rig.names)}), "
           f"{len(truth.meta['cycles'])} chewing cycles; markers seen by >= 2 cameras in {100 * seen2:.1f} % "
-          f"of marker-frames; {len(truth.spurious)} reflections")
+          f"of marker-frames; {len(truth.spurious)} reflections; marker set {ms} (markers.toml)")
     return 0
