@@ -117,7 +117,7 @@ def run(args) -> int:
     for name, result_dir, session_timings, text in _sessions(subjects, out):
         timings += session_timings
         processed.append((name, result_dir))
-        summary = _first_lines(text, (f"{out / 'sessions' / name}:", "warning:", "largest length change",
+        summary = _first_lines(text, (f"{out / 'sessions' / name}:", "smoothing:", "warning:", "largest length change",
                                       "chewing frequency"))
         print(f"\n[{name}] " + "\n  ".join(summary))
 

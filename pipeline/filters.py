@@ -153,6 +153,12 @@ def attenuation_warning(window: int, rate_hz: float, frequency_hz: float, limit:
     gain = float(moving_average_response(frequency_hz, window, rate_hz))
     if 1.0 - gain <= limit:
         return None
-    return (f"the {window}-sample moving average at {rate_hz:g} Hz ({window / rate_hz:.3g} s) passes "
-            f"{100 * gain:.0f} % of the {frequency_hz:.2f} Hz chewing motion found in the data "
+    return (f"{window_note(window, rate_hz, frequency_hz)} "
             f"(attenuates it by {100 * (1 - gain):.0f} %, more than {100 * limit:g} %)")
+
+
+def window_note(window: int, rate_hz: float, frequency_hz: float, whose: str = "the") -> str:
+    """What a moving average of `window` samples at `rate_hz` passes of the chewing, in words."""
+    gain = float(moving_average_response(frequency_hz, window, rate_hz))
+    return (f"{whose} {window}-sample moving average at {rate_hz:g} Hz ({window / rate_hz:.3g} s) passes "
+            f"{100 * gain:.0f} % of the {frequency_hz:.2f} Hz chewing motion found in the data")

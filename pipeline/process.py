@@ -32,7 +32,7 @@ from . import anatomy, filters, gaps, harmonics, jaw, muscles, tables, workspace
 from .errors import InputError
 from .files import parquet_metadata
 from .paths import DATA_DIR
-from .process_config import ProcessingConfig, load_processing_config
+from .process_config import ProcessingConfig, load_processing_config, with_overrides
 from .progress import progress, stage
 
 DEFAULT_MARKER_SET = DATA_DIR / "markers.toml"
@@ -150,6 +150,8 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
         warning = filters.attenuation_warning(config.window_samples, rate, chewing, config.max_attenuation)
         if warning:
             warnings.append(warning)
+        if config.window_samples != config.paper_window_samples and np.isfinite(chewing):
+            description += "; " + filters.window_note(config.paper_window_samples, rate, chewing, "the paper's")
 
     stage(f"{source}: workspace and muscles")
     table = workspace.workspace(pose, source)
@@ -340,6 +342,7 @@ def run(args) -> int:
         out = Path(args.out) if args.out is not None else source.parent
     elif source.is_dir():
         markers, session, pixels = session_markers(source)
+        config = with_overrides(config, session.doc.get("processing"), f"{source / 'session.toml'} [processing]")
         marker_set, ms_source = session.marker_set, str(session.marker_set_path)
         rest = getattr(session, "rest_s", None)
         out = Path(args.out) if args.out is not None else source / "out"

@@ -25,6 +25,8 @@ class ProcessingConfig:
     max_fit_residual_mm: float = 1.0
     filter_method: str = "moving_average"
     window_samples: int = 200
+    #: the paper's window, reported beside a different configured one
+    paper_window_samples: int = 200
     max_attenuation: float = 0.05
     chewing_band_hz: tuple[float, float] = (0.3, 5.0)
     butterworth_cutoff_hz: float = 6.0
@@ -56,10 +58,28 @@ def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
         raise InputError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML ({exc})") from None
-    d = ProcessingConfig()
+    return config_from_doc(doc, path)
+
+
+def with_overrides(config: ProcessingConfig, doc: dict | None, source: str | Path) -> ProcessingConfig:
+    """`config` with the keys of `doc` (same tables as processing.toml) replacing its values.
+
+    A session's session.toml may carry such a [processing] table: its recording, not the
+    lab's defaults, decides e.g. the smoothing window (samples depend on the frame rate).
+    """
+    if not doc:
+        return config
+    if not isinstance(doc, dict):
+        raise InputError(f"{source}: [processing] must be a table of processing.toml's tables")
+    return config_from_doc(doc, Path(source), config)
+
+
+def config_from_doc(doc: dict, path: Path, d: ProcessingConfig | None = None) -> ProcessingConfig:
+    """Validate a processing document; keys it lacks take their values from `d` (default: the defaults)."""
+    d = d if d is not None else ProcessingConfig()
     num = (int, float)
     butter = doc.get("filter", {}).get("butterworth", {})
-    labels = doc.get("c3d", {}).get("labels", {})
+    labels = doc.get("c3d", {}).get("labels", d.c3d_labels)
     if not isinstance(labels, dict) or not all(isinstance(v, str) for v in labels.values()):
         raise InputError(f"{path}: [c3d.labels] must map marker names to C3D labels (strings)")
     band = doc.get("filter", {}).get("chewing_band_hz", list(d.chewing_band_hz))
@@ -75,6 +95,7 @@ def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
         max_fit_residual_mm=float(_get(doc, path, "bodies", "max_fit_residual_mm", num, d.max_fit_residual_mm)),
         filter_method=str(_get(doc, path, "filter", "method", str, d.filter_method)),
         window_samples=int(_get(doc, path, "filter", "window_samples", int, d.window_samples)),
+        paper_window_samples=int(_get(doc, path, "filter", "paper_window_samples", int, d.paper_window_samples)),
         max_attenuation=float(_get(doc, path, "filter", "max_attenuation", num, d.max_attenuation)),
         chewing_band_hz=(float(band[0]), float(band[1])),
         butterworth_cutoff_hz=float(butter.get("cutoff_hz", d.butterworth_cutoff_hz)),

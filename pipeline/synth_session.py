@@ -87,8 +87,27 @@ def _toml_str(v) -> str:
     return repr(float(v)) if isinstance(v, float) else str(v)
 
 
+def _toml_tables(name: str, table: dict) -> list[str]:
+    """Lines of a TOML table and its sub-tables, e.g. [processing] then [processing.filter]."""
+    scalars = [f"{k} = {_toml_str(v)}" for k, v in table.items() if not isinstance(v, dict)]
+    lines = [f"[{name}]", *scalars, ""] if scalars else []
+    for k, v in table.items():
+        if isinstance(v, dict):
+            lines += _toml_tables(f"{name}.{k}", v)
+    return lines
+
+
+def subject_processing(subject_file: Path) -> dict:
+    """The subject file's [processing] table (processing.toml's tables, for this recording), or {}."""
+    table = tomllib.loads(subject_file.read_text()).get("processing", {})
+    if not isinstance(table, dict):
+        raise InputError(f"{subject_file}: [processing] must be a table of processing.toml's tables")
+    return table
+
+
 def session_toml(spec: SubjectSpec, subject_file: Path) -> str:
     b = spec.board
+    processing = subject_processing(subject_file)
     return "\n".join([
         f"# Synthetic session rendered by `jawlab synth {subject_file.name}` (virtual rig; truth in truth/).",
         f"subject = {_toml_str(spec.subject)}",
@@ -112,6 +131,8 @@ def session_toml(spec: SubjectSpec, subject_file: Path) -> str:
         f"seed = {spec.seed}",
         f"duration_s = {spec.duration_s!r}",
         "",
+        *(["# How `jawlab process` treats this recording, over data/processing.toml (same tables)"]
+          + _toml_tables("processing", processing) if processing else []),
     ])
 
 
