@@ -70,6 +70,8 @@ class ProcessResult:
     warnings: list[str] = field(default_factory=list)
     marker_set_source: str = ""           # where the marker set came from (a path, or what recorded it)
     frame: anatomy.FrameAccuracy | None = None  # how well the anatomical frame is known, its cost
+    #: the recording's own [processing] table over processing.toml (session.toml), kept in markers.parquet
+    processing_overrides: dict = field(default_factory=dict)
 
     @property
     def largest_change(self) -> dict:
@@ -213,6 +215,7 @@ def write_results(result: ProcessResult, out_dir: str | Path) -> list[Path]:
         "marker_set_toml": marker_set_toml(result.marker_set, f"marker set of {result.source}"),
         "marker_set_source": result.marker_set_source,
         "rest_s": json.dumps(list(result.rest_s)),  # (start, duration): reused when this file is processed again
+        "processing": json.dumps(result.processing_overrides),  # likewise the recording's own [processing]
         "gaps": json.dumps(result.filled.summary()),
         "dropped": json.dumps({n: int(c) for n, c in zip(result.marker_set.names, result.dropped.sum(axis=0)) if c}
                               if result.dropped is not None else {}),
@@ -326,6 +329,7 @@ def run(args) -> int:
     config = load_processing_config()
     muscle_set = muscles.load_muscles(DATA_DIR / "muscles.toml")
     session, pixels = None, None  # the session folder and its 2D detections, for the recording
+    overrides: dict = {}  # the recording's own [processing] table
     ms_source = str(DEFAULT_MARKER_SET)
     if source.is_file() and source.suffix.lower() == ".c3d":
         marker_set = load_marker_set(DEFAULT_MARKER_SET)
@@ -339,16 +343,20 @@ def run(args) -> int:
         marker_set, ms_source = recorded_marker_set(source, meta)
         saved = meta.get("rest_s")
         rest = tuple(json.loads(saved)) if saved else None
+        overrides = json.loads(meta.get("processing", "{}"))
+        config = with_overrides(config, overrides, f"{source} (its recorded [processing])")
         out = Path(args.out) if args.out is not None else source.parent
     elif source.is_dir():
         markers, session, pixels = session_markers(source)
-        config = with_overrides(config, session.doc.get("processing"), f"{source / 'session.toml'} [processing]")
+        overrides = session.doc.get("processing", {})
+        config = with_overrides(config, overrides, f"{source / 'session.toml'} [processing]")
         marker_set, ms_source = session.marker_set, str(session.marker_set_path)
         rest = getattr(session, "rest_s", None)
         out = Path(args.out) if args.out is not None else source / "out"
     else:
         raise InputError(f"{source}: not a session folder, a .c3d file or a markers.parquet file")
     result = process_markers(markers, marker_set, muscle_set, config, str(source), rest, ms_source)
+    result.processing_overrides = overrides
     stage(f"writing {out}")
     written = write_results(result, out)
     # Rerun recording (pipeline.rerun_log), written last: complete or absent.

@@ -12,6 +12,7 @@ import pytest
 from capture.markerset import load_marker_set, marker_set_toml, parse_marker_set
 from capture.trajectories import MarkerTrajectories
 from pipeline import cli, filters, muscles, tables, workspace
+from pipeline.errors import InputError
 from pipeline.files import parquet_metadata
 from pipeline.process import OUTPUT_FILES
 from pipeline.process_config import load_processing_config
@@ -363,3 +364,46 @@ def test_with_the_nominal_layout_the_error_is_what_the_report_says(placements, c
     assert 0.5 < ratio[4] < 2, ratio  # ry: a few thousandths of a degree, printed to 0.001
     # And it is why a session needs its digitised marker set: some subjects miss the target.
     assert exceeded >= 3, exceeded
+
+
+# --- a recording's own [processing] table (session.toml) over data/processing.toml -----------------
+
+def test_overrides_replace_only_the_keys_they_give(config, tmp_path):
+    from pipeline.process_config import with_overrides
+
+    over = with_overrides(config, {"filter": {"window_samples": 7}}, tmp_path / "session.toml")
+    assert over.window_samples == 7 and config.window_samples == 200
+    assert over.butterworth_cutoff_hz == config.butterworth_cutoff_hz and over.rest_duration_s == config.rest_duration_s
+    with pytest.raises(InputError, match=r"session.toml: \[filter\] window_samples = 'x'"):
+        with_overrides(config, {"filter": {"window_samples": "x"}}, tmp_path / "session.toml")
+
+
+def test_session_processing_table_sets_the_window(rendered, tmp_path, capsys):
+    """A session whose session.toml asks for a 5-sample window: jaw_pose.parquet is the raw pose's
+    5-sample centred mean (scipy's, away from the ends and gaps), and so is a reprocessing of its
+    markers.parquet; the report gives what the paper's 200-sample window would pass."""
+    import shutil
+
+    from scipy.ndimage import uniform_filter1d
+
+    folder = tmp_path / "session"
+    shutil.copytree(rendered[0], folder, ignore=shutil.ignore_patterns("out"))
+    with open(folder / "session.toml", "a") as f:
+        f.write("\n[processing.filter]\nwindow_samples = 5\n")
+    assert cli.main(["process", str(folder), "--out", str(tmp_path / "out")]) == 0
+    printed = capsys.readouterr().out
+    assert "centred moving average of 5 samples" in printed
+    assert "the paper's 200-sample moving average at 100 Hz (2 s) passes" in printed
+    _, raw = tables.read_jaw_pose(tmp_path / "out/jaw_pose_raw.parquet")
+    _, smooth = tables.read_jaw_pose(tmp_path / "out/jaw_pose.parquet")
+    expected = uniform_filter1d(raw, 5, axis=0)
+    inner = np.zeros(len(raw), bool)
+    inner[2:-2] = True
+    for k in range(-2, 3):  # every sample of the window has a pose
+        inner &= np.roll(np.isfinite(raw).all(axis=1), k)
+    assert inner.sum() > 100
+    np.testing.assert_allclose(smooth[inner], expected[inner], atol=1e-12)
+
+    assert cli.main(["process", str(tmp_path / "out/markers.parquet"), "--out", str(tmp_path / "again")]) == 0
+    _, again = tables.read_jaw_pose(tmp_path / "again/jaw_pose.parquet")
+    np.testing.assert_allclose(again, smooth, atol=1e-9, equal_nan=True)
