@@ -4,8 +4,15 @@ Runs a scenario (data/scenarios/) on the simulated robot with its force control 
 DIR/replay.parquet (one row per time step: time_s; the actual, reference and modified
 reference platform poses x_mm ... rz_deg, ref_x_mm ..., mod_x_mm ...; leg_length_1_mm ...
 leg_length_6_mm, leg_force_1_n ... leg_force_6_n; force_n, force_ref_n; gain, the
-fuzzy-tuned filter gain; filter_offset_mm; force_limited, stroke_limited: the safety layer
+fuzzy-tuned filter gain; filter_offset_mm; engaged: the reference was closed onto the
+surface, so the force was controlled; force_limited, stroke_limited: the safety layer
 acted at that step) and DIR/metrics.json, then prints the metrics.
+
+Which figures apply: a scenario's own motion presses on to the end of the run (a force
+step, Figs. 12-13, or a moving reference, Fig. 14), so its step-response figures do; a
+replayed trajectory closes onto the surface and opens again, so only its contact-phase
+figures (replay.scenario.contact_metrics) describe it. The report says which, and
+metrics.json has both (figures_apply).
 
 With --trajectory (a jaw pose table, the columns of jaw_pose.parquet) the platform replays
 that motion about its home pose instead of the scenario's [reference] motion, for as long
@@ -64,6 +71,7 @@ def replay_table(result: RunResult) -> tuple[pd.DataFrame, dict[str, str]]:
     cols["force_ref_n"] = result.force_ref
     cols["gain"] = result.gain
     cols["filter_offset_mm"] = result.offset * 1e3
+    cols["engaged"] = result.engaged
     cols["force_limited"] = result.force_limited_steps
     cols["stroke_limited"] = result.stroke_limited_steps
     units = {}
@@ -112,12 +120,16 @@ def prepare(scenario_path: Path, trajectory: Path | None):
     return scenario, robot, settings, reference
 
 
-def metrics_json(result: RunResult, scenario: Scenario) -> dict:
-    """metrics.json: DESIGN.md's metrics first, then the run's own (limits, surface, step)."""
+def metrics_json(result: RunResult, scenario: Scenario, trajectory: bool = False) -> dict:
+    """metrics.json: DESIGN.md's metrics first, then the run's own (contact phases, limits,
+    surface, step); `trajectory`: the run replayed a trajectory (which figures apply)."""
     m = dict(result.metrics)
     out = {k: finite_or_none(m.pop(k)) for k in DESIGN_METRICS}
+    contacts = m.pop("contacts")
     out.update({k: finite_or_none(v) for k, v in m.items()})
+    out["contacts"] = [{k: finite_or_none(v) for k, v in c.items()} for c in contacts]
     out.update({"scenario": scenario.name, "control": scenario.control, "transient_s": scenario.transient,
+                "figures_apply": "contact phases" if trajectory else "step response",
                 "surface_z_m": scenario.surface.z,
                 "surface_side": "above" if scenario.surface.side > 0 else "below",
                 "surface_stiffness_n_per_m": scenario.surface.stiffness,
@@ -125,27 +137,65 @@ def metrics_json(result: RunResult, scenario: Scenario) -> dict:
     return out
 
 
-def format_metrics(metrics: dict) -> str:
-    def show(value, unit=""):
-        if value is None:
-            return "never" if unit == " s" else "-"
-        if isinstance(value, bool):
-            return "yes" if value else "no"
-        return f"{value:.4g}{unit}"
+def _show(value, unit=""):
+    if value is None:
+        return "never" if unit == " s" else "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    return f"{value:.4g}{unit}"
 
+
+def _step_lines(metrics: dict) -> list[str]:
+    return [
+        f"  final force            {_show(metrics['final_force_n'], ' N')}",
+        f"  steady-state error     {_show(metrics['steady_state_error_n'], ' N')}",
+        f"  overshoot              {_show(metrics['overshoot_pct'], ' %')}",
+        f"  settling time (2 %)    {_show(metrics['settling_time_s'], ' s')} after first contact at "
+        f"{_show(metrics['first_contact_s'], ' s')}",
+        f"  RMS error after {metrics.get('transient_s', 0):g} s   {_show(metrics['rms_error_n'], ' N')}",
+    ]
+
+
+def _contact_lines(metrics: dict) -> list[str]:
+    band = metrics["contact_band_pct"]
+    lines = [
+        f"  closed phases          {metrics['closed_phase_count']} (reference within "
+        f"{metrics['engage_distance_m'] * 1e3:g} mm of the surface), contact in {metrics['closed_phases_with_contact']}",
+        f"  contacts               {metrics['contact_count']}, {100 * metrics['contact_fraction']:.0f} % of the time",
+        f"  time to +-{band:g} % of F_ref  median {_show(metrics['contact_time_to_band_s'], ' s')}, max "
+        f"{_show(metrics['contact_time_to_band_max_s'], ' s')} ({metrics['contacts_reaching_band']} of "
+        f"{metrics['contact_count']} contacts get there)",
+        f"  RMS error in contact   {_show(metrics['contact_rms_error_n'], ' N')}, within +-{band:g} %: "
+        f"{_show(metrics['contact_in_band_pct'], ' %')} (closed, from {metrics['contact_transient_s']:g} s "
+        f"after each contact's start)",
+    ]
+    if metrics["short_closing_count"]:
+        lines.append(f"  short closings         {metrics['short_closing_count']}: the reference closed and opened "
+                     f"again without coming within {metrics['engage_distance_m'] * 1e3:g} mm of the surface "
+                     f"(closest {metrics['short_closing_min_gap_m'] * 1e3:.2f} mm short); no contact there "
+                     f"(a smoothing that flattened the chewing?)")
+    return lines
+
+
+def format_metrics(metrics: dict) -> str:
+    trajectory = metrics.get("figures_apply") == "contact phases"
     lines = [
         f"scenario {metrics['scenario']} ({metrics['control']}), surface at z = {metrics['surface_z_m'] * 1e3:.2f} mm "
         f"({metrics['surface_side']}), k_ez = {metrics['surface_stiffness_n_per_m']:g} N/m",
-        f"  reference force        {show(metrics['reference_force_n'], ' N')}",
-        f"  final force            {show(metrics['final_force_n'], ' N')}",
-        f"  steady-state error     {show(metrics['steady_state_error_n'], ' N')}",
-        f"  overshoot              {show(metrics['overshoot_pct'], ' %')}",
-        f"  settling time (2 %)    {show(metrics['settling_time_s'], ' s')} after first contact at "
-        f"{show(metrics['first_contact_s'], ' s')}",
-        f"  RMS error after {metrics.get('transient_s', 0):g} s   {show(metrics['rms_error_n'], ' N')}",
-        f"  peak force             {show(metrics['peak_force_n'], ' N')} (safety maximum "
-        f"{metrics['max_contact_force_n']:g} N; held there: {show(metrics['force_limited'])})",
-        f"  strokes clamped        {show(metrics['stroke_limited'])} (legs "
+        f"  reference force        {_show(metrics['reference_force_n'], ' N')}"
+        + (" while the jaw is closed onto the surface" if trajectory else ""),
+    ]
+    if trajectory:
+        lines.append("  figures that apply: the contact phases (the trajectory closes onto the surface and opens "
+                     "again; the step-response figures of Figs. 12-14 in metrics.json do not describe it)")
+        lines += _contact_lines(metrics)
+    else:
+        lines += _step_lines(metrics)
+        lines += _contact_lines(metrics)
+    lines += [
+        f"  peak force             {_show(metrics['peak_force_n'], ' N')} (safety maximum "
+        f"{metrics['max_contact_force_n']:g} N; held there: {_show(metrics['force_limited'])})",
+        f"  strokes clamped        {_show(metrics['stroke_limited'])} (legs "
         f"{metrics['min_leg_length_m'] * 1e3:.1f}-{metrics['max_leg_length_m'] * 1e3:.1f} mm)",
         f"  simulated {metrics['sim_seconds']:.3g} s in {metrics['wall_seconds']:.3g} s "
         f"(real-time factor {metrics['sim_seconds'] / max(metrics['wall_seconds'], 1e-9):.3g}, "
@@ -157,7 +207,7 @@ def format_metrics(metrics: dict) -> str:
 def run(args) -> int:
     scenario, robot, settings, reference = prepare(Path(args.scenario), args.trajectory)
     result = simulate(robot, settings, scenario, references=reference)[0]
-    metrics = metrics_json(result, scenario)
+    metrics = metrics_json(result, scenario, trajectory=reference is not None)
     table, units = replay_table(result)
     out = Path(args.out) if args.out is not None else Path("out") / "replay" / scenario.name
     meta = {"scenario": scenario.source, "control": scenario.control, "robot": robot.source,

@@ -25,13 +25,25 @@ Inputs are normalised by the reference force (error / (s_e F_ref), rate / (s_r F
 so one tuning serves every reference force; the scale factors are in data/control.toml
 with the reasoning behind their values.
 
-When the gain acts (ForceLoop): force tracking engages while the reference is within
-engage_distance of the surface or past it. In contact the fuzzy block drives G; out of
-contact the force error says nothing about the surface (integrating it would wind G up and
-slam the platform into the surface), so G only grows slowly enough to bring the modified
-reference onto the surface at approach_speed (a guarded move: a replayed jaw trajectory
-that just reaches its workspace limit still makes contact). When the reference leaves,
-G relaxes to zero (release_time) and the platform follows its trajectory again.
+When the force is controlled (ForceLoop): the reference force is the bite force asked for
+while the jaw is *closed* onto the surface, and nothing while it is open. `closure_step`
+decides which: the reference closes when it comes within engage_distance of the surface
+(the tolerance that lets a recorded pose whose closings vary, or never quite return to
+the workspace limit, still count as closed), and opens when it moves release_distance
+away from its closest approach of that phase (a reference past the surface presses on it
+by itself, so it stays closed until it is back out). While closed, the filter input is
+G F_ref - F: in contact the fuzzy block drives G; not yet in contact G also grows at
+K approach_speed / F_ref, so a reference that only just reaches the surface still makes
+contact (a guarded approach). While open, the filter input is -F (pure impedance: the
+platform yields to any force and follows its trajectory away from the surface, a jaw that
+opens lets go) and G is *held*: out of contact the force error says nothing about the
+surface, so integrating it would wind G up, and resetting it would throw away what the
+last contact found. Holding it is conditional integration, the usual anti-windup of an
+integrator whose loop opens; the next closing on the same surface starts with the gain
+that held the reference force there, so it reaches the force within a few tens of ms
+instead of the integrator's ~0.4 s from zero (measured in tests/replay/test_chewing.py).
+A run that stays closed from its start (the paper's force steps, Figs. 12-14) never opens,
+so this changes nothing there.
 """
 
 from __future__ import annotations
@@ -89,12 +101,12 @@ class Safety:
 
 @dataclass(frozen=True)
 class ForceControl:
-    """When force tracking acts (ForceLoop): engage_distance m, approach_speed m/s,
-    release_time s."""
+    """When the force is controlled (ForceLoop, closure_step): engage_distance m, approach_speed
+    m/s, release_distance m."""
 
     engage_distance: float
     approach_speed: float
-    release_time: float
+    release_distance: float
 
 
 @dataclass(frozen=True)
@@ -191,6 +203,34 @@ def rate_filter_step(rate: float | np.ndarray, force: float | np.ndarray, force_
     return rate + alpha * ((force - force_prev) / dt - rate)
 
 
+# --- when the jaw is closed -----------------------------------------------------------------------
+
+def closure_step(closed: bool, gap: float, extreme: float, engage_distance: float,
+                 hysteresis: float) -> tuple[bool, float]:
+    """One step of the closing detector: is the reference "closed" onto the surface?
+
+    gap: how far the reference is from the surface along its normal (m; <= 0 at or past it).
+    extreme: the detector's memory (m; math.inf at the start): while closed, the closest
+    approach of this closed phase; while open, the farthest retreat since the last one.
+    Closes when the gap is within engage_distance and the reference has come back at least
+    `hysteresis` from its farthest retreat (at once at the start); opens when the reference
+    has moved `hysteresis` away from its closest approach (taken as the surface itself when
+    it went past it, so a reference held past the surface stays closed). Returns the new
+    (closed, extreme). The hysteresis keeps noise on a recorded pose from toggling it.
+    """
+    if closed:
+        if gap < extreme:
+            extreme = gap
+        if gap > max(extreme, 0.0) + hysteresis:
+            return False, gap
+        return True, extreme
+    if gap > extreme:
+        extreme = gap
+    if gap <= engage_distance and gap < extreme - hysteresis:
+        return True, gap
+    return False, extreme
+
+
 # --- the safety layer -----------------------------------------------------------------------------
 
 #: Below this penetration (m) the force guard's stiffness estimate is not trusted.
@@ -216,13 +256,11 @@ class ForceLoop:
     d' (m/s) and whether the safety layer held the reference this step. Pure impedance
     (fuzzy=False) keeps G = 0. The state (rate of force, G, filter, guard) lives here.
 
-    Engagement (fuzzy mode): force tracking is engaged while the *reference* is within
-    engage_distance of the surface `zeta_surface` (= side * z_e) or past it. Engaged and in
-    contact, the fuzzy block drives G; engaged but not yet in contact, G grows at
-    K v_approach / F_ref, so the modified reference approaches the surface at about
-    v_approach (a guarded move: a trajectory that only just reaches the surface still makes
-    contact); disengaged, G relaxes to 0 with release_time, so the platform follows its
-    trajectory away from the surface again (a jaw that opens lets go).
+    Closed phases (module docstring): `closure_step` on the reference's distance from the
+    surface `zeta_surface` (= side * z_e). Closed (and F_ref > 0): the filter input is
+    G F_ref - F; in contact the fuzzy block drives G, out of contact G grows at
+    K v_approach / F_ref (the guarded approach). Open: the filter input is -F and G is held
+    for the next closing. `engaged` says whether the last step controlled the force.
     """
 
     def __init__(self, settings: ControlSettings, fuzzy: bool, dt: float, zeta_surface: float = math.inf):
@@ -233,7 +271,7 @@ class ForceLoop:
         fc = settings.force_control
         self.engage_distance = fc.engage_distance
         self.approach_rate = settings.impedance.stiffness * fc.approach_speed  # x 1/F_ref: dG/dt, 1/s
-        self.release = dt / (fc.release_time + dt)
+        self.hysteresis = fc.release_distance
         Phi, Gam = impedance_discretisation(settings.impedance, dt)
         self.phi = Phi.tolist()
         self.gam = Gam.tolist()
@@ -248,6 +286,9 @@ class ForceLoop:
         self.touched = False
         self.zeta_touch = 0.0
         self.depth_cap = math.inf
+        self.closed = False  # the closing detector's state (closure_step)
+        self.gap_extreme = math.inf
+        self.engaged = False  # the last step controlled the force (closed, F_ref > 0)
 
     def step(self, force: float, zeta: float, force_ref: float, zeta_ref: float,
              dzeta_ref: float) -> tuple[float, float, bool]:
@@ -259,15 +300,15 @@ class ForceLoop:
             self.touched = True
             self.zeta_touch = zeta  # where the surface was found (conservative by < one step)
         gain_before = self.gain
-        if self.fuzzy:
-            if force_ref > 0 and self.zeta_surface - zeta_ref <= self.engage_distance:
-                if contact:
-                    self.gain += dt * gain_rate(self.system, force_ref, force_ref - force, self.rate)
-                else:
-                    self.gain += dt * self.approach_rate / force_ref
-            elif self.gain != 0.0:
-                self.gain -= self.release * self.gain  # backward Euler: stable at any dt
-        f_in = filter_input(self.gain, force_ref, force)
+        self.closed, self.gap_extreme = closure_step(self.closed, self.zeta_surface - zeta_ref, self.gap_extreme,
+                                                     self.engage_distance, self.hysteresis)
+        closed = self.engaged = self.closed and force_ref > 0
+        if self.fuzzy and closed:
+            if contact:
+                self.gain += dt * gain_rate(self.system, force_ref, force_ref - force, self.rate)
+            else:
+                self.gain += dt * self.approach_rate / force_ref
+        f_in = filter_input(self.gain, force_ref, force) if closed else -force
         (p00, p01), (p10, p11) = self.phi
         g0, g1 = self.gam
         d, dd = self.delta, self.ddelta
@@ -339,7 +380,7 @@ def load_control(path: str | Path | None = None) -> ControlSettings:
     fc = doc.section("force_control")
     force_control = ForceControl(engage_distance=fc.number("engage_distance_m", low=0.0),
                                  approach_speed=fc.number("approach_speed_m_s", low=0.0),
-                                 release_time=fc.number("release_time_s", low=0.0))
+                                 release_distance=fc.number("release_distance_m", low=0.0))
 
     sensor = doc.section("force_sensor")
     tau = sensor.number("rate_time_constant_s", low=0.0)

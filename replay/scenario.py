@@ -8,14 +8,32 @@ the same ramp. With a jaw trajectory (`jawlab replay --trajectory`) that motion 
 the [reference] table. Every file is read strictly (config.Section): unknown keys and
 missing values are InputErrors naming the file and the key.
 
-Metrics (DESIGN.md, metrics.json): with F the contact force, F_ref the reference and
-"final" the mean force over the last `final_window_s` of the run,
+Metrics (DESIGN.md, metrics.json). The step-response figures (Figs. 12-14: a force step, or
+a moving reference, pressed on to the end of the run), with F the contact force, F_ref the
+reference and "final" the mean force over the last `final_window_s` of the run:
 - steady_state_error_n: F_ref - final (signed: positive means the force stays short);
 - overshoot_pct: (max F - final) / final * 100, after first contact (0 if none);
 - settling_time_s: from first contact until F stays within +-2 % of final, for at least the
   final window before the end (None if it never does);
 - rms_error_n: RMS of F_ref - F from `transient_s` after the start to the end;
 - peak_force_n: max F.
+A replayed chewing trajectory leaves the surface every time the jaw opens, so those describe
+nothing there; `contact_metrics` describes the contact phases instead (a contact phase is a
+run of samples with F > 0; "tracked" samples are those of a contact, at least
+`contact_transient_s` after its start, while the reference is closed onto the surface, i.e.
+while the reference force is asked for):
+- contact_count, contact_fraction (of the run's samples), closed_phase_count (runs of the
+  closed reference) and closed_phases_with_contact;
+- contact_rms_error_n: RMS of F_ref - F over the tracked samples of all contacts;
+  contact_in_band_pct: how many of them are within +-contact_band_pct of F_ref;
+- contact_time_to_band_s (median) and contact_time_to_band_max_s: from a contact's start to
+  its first sample within the band, over the contacts that got there
+  (contacts_reaching_band of contact_count);
+- contacts: per contact, start_s, duration_s, peak_force_n, time_to_band_s, rms_error_n.
+`short_closings` says why a trajectory makes fewer contacts than it has cycles: the closings
+of the reference (its approaches to the surface, each between openings of at least the
+release distance, the closing detector's own notion of an opening) that did not close onto
+it, short of the engage distance (a smoothing that flattens the chewing leaves those).
 """
 
 from __future__ import annotations
@@ -67,7 +85,8 @@ class Scenario:
     control: "fuzzy" or "impedance"; duration: s (None: set by the trajectory replayed);
     force_ref: N (a step at force_step_time, s);
     surface: the contact surface, or None to take it from a trajectory's workspace;
-    reference: the platform motion; transient, final_window: s, for the metrics;
+    reference: the platform motion; transient, final_window: s, for the step-response metrics;
+    contact_transient: s, contact_band: fraction of F_ref, for the contact-phase metrics;
     time_step: s or None (the controller file's); control_file, robot_file: None for the defaults.
     """
 
@@ -84,6 +103,8 @@ class Scenario:
     reference: ReferenceMotion | None
     transient: float
     final_window: float
+    contact_transient: float
+    contact_band: float
     time_step: float | None = None
     control_file: Path | None = None
     robot_file: Path | None = None
@@ -156,6 +177,8 @@ def load_scenario(path: str | Path) -> Scenario:
     met = doc.section("metrics")
     transient = met.number("transient_s", low=0.0)
     final_window = met.number("final_window_s", low=0.0, low_open=True)
+    contact_transient = met.number("contact_transient_s", low=0.0)
+    contact_band = met.number("contact_band_pct", low=0.0, low_open=True) / 100.0
     doc.finish()
 
     if duration is not None and final_window > duration:
@@ -169,7 +192,8 @@ def load_scenario(path: str | Path) -> Scenario:
     return Scenario(name=name, source=str(path), description=description, control=control, duration=duration,
                     force_ref=force_ref, force_step_time=step_time, surface=surface, surface_side=side,
                     surface_stiffness=stiffness, reference=reference, transient=transient,
-                    final_window=final_window, time_step=time_step, control_file=control_file,
+                    final_window=final_window, contact_transient=contact_transient, contact_band=contact_band,
+                    time_step=time_step, control_file=control_file,
                     robot_file=robot_file, contact_point=point)
 
 
@@ -213,6 +237,73 @@ def force_metrics(time: np.ndarray, force: np.ndarray, force_ref: np.ndarray, tr
         if settled < len(time) and end - time[settled] >= final_window:
             out["settling_time_s"] = float(time[settled] - time[i0])
     return out
+
+
+def phase_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The runs of True in a (N,) bool array, as (start, stop) index pairs (stop exclusive)."""
+    edges = np.diff(np.r_[0, np.asarray(mask, dtype=np.int8), 0])
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
+
+
+def contact_metrics(time: np.ndarray, force: np.ndarray, force_ref: np.ndarray, closed: np.ndarray,
+                    transient: float, band: float, threshold: float = 0.0) -> dict:
+    """The contact-phase metrics of a run (module docstring): time (N,) s uniformly sampled,
+    force and force_ref (N,) N, closed (N,) bool (the reference closed onto the surface);
+    transient s after each contact's start; band: fraction of F_ref; threshold: N, the force
+    above which the sensor reports contact."""
+    time = np.asarray(time, dtype=float)
+    force = np.asarray(force, dtype=float)
+    force_ref = np.asarray(force_ref, dtype=float)
+    closed = np.asarray(closed, dtype=bool)
+    dt = float(time[1] - time[0]) if time.size > 1 else 0.0
+    in_band = np.abs(force - force_ref) <= band * force_ref
+    contact = force > threshold
+    tracked = np.zeros(time.size, dtype=bool)
+    contacts = []
+    for a, b in phase_runs(contact):
+        hit = np.flatnonzero(in_band[a:b])
+        mine = np.zeros(time.size, dtype=bool)
+        mine[a:b] = (time[a:b] >= time[a] + transient) & closed[a:b]
+        tracked |= mine
+        err = force_ref[mine] - force[mine]
+        contacts.append({"start_s": float(time[a]), "duration_s": (b - a) * dt,
+                         "peak_force_n": float(force[a:b].max()),
+                         "time_to_band_s": float(time[a + hit[0]] - time[a]) if hit.size else None,
+                         "rms_error_n": float(np.sqrt(np.mean(err ** 2))) if err.size else None})
+    closed_runs = phase_runs(closed)
+    to_band = [c["time_to_band_s"] for c in contacts if c["time_to_band_s"] is not None]
+    err = force_ref[tracked] - force[tracked]
+    return {
+        "contact_count": len(contacts),
+        "contact_fraction": float(contact.mean()) if time.size else 0.0,
+        "closed_phase_count": len(closed_runs),
+        "closed_phases_with_contact": sum(bool(contact[a:b].any()) for a, b in closed_runs),
+        "contact_rms_error_n": float(np.sqrt(np.mean(err ** 2))) if err.size else None,
+        "contact_in_band_pct": float(100.0 * in_band[tracked].mean()) if err.size else None,
+        "contact_time_to_band_s": float(np.median(to_band)) if to_band else None,
+        "contact_time_to_band_max_s": float(max(to_band)) if to_band else None,
+        "contacts_reaching_band": len(to_band),
+        "contact_transient_s": transient,
+        "contact_band_pct": 100.0 * band,
+        "contacts": contacts,
+    }
+
+
+def short_closings(gap: np.ndarray, closed: np.ndarray, opening: float) -> np.ndarray:
+    """Gaps (m) at the closings of a reference that stayed short of the surface (module docstring).
+
+    gap (N,): the reference's distance from the surface along its normal, m (<= 0 past it);
+    closed (N,) bool. A closing is a local minimum of the gap with a prominence of at least
+    `opening` (m); it is short if it lies outside the closed phases.
+    """
+    from scipy.signal import find_peaks
+
+    gap = np.asarray(gap, dtype=float)
+    if gap.size < 3 or opening <= 0:
+        return np.zeros(0)
+    peaks, _ = find_peaks(-gap, prominence=opening)
+    peaks = peaks[~np.asarray(closed, dtype=bool)[peaks]]
+    return gap[peaks]
 
 
 def finite_or_none(value):

@@ -49,7 +49,7 @@ from .errors import InputError
 from .kinematics import matrix_to_pose, pose_rates_to_twist, pose_to_matrix, skew
 from .limits import require_within_limits
 from .robot import Robot
-from .scenario import Scenario, force_metrics
+from .scenario import Scenario, contact_metrics, force_metrics, short_closings
 
 #: A platform speed (m/s or rad/s) beyond this means the integration blew up.
 MAX_SPEED = 100.0
@@ -77,7 +77,7 @@ class RunResult:
     impedance filter) platform poses; leg_lengths, leg_forces (S, 6) m, N; force,
     force_ref (S,) N; gain (S,) the filter gain G; offset (S,) m the filter output d.
     force_limited / stroke_limited: the safety layer held the force / clamped a stroke;
-    force_limited_s, stroke_limited_s: for how long (s). metrics: force_metrics plus
+    force_limited_s, stroke_limited_s: for how long (s). metrics: force_metrics, contact_metrics, plus
     sim_seconds, wall_seconds (of the whole batch when runs share one loop), time_step_s,
     the limits and the extreme leg lengths.
     """
@@ -99,6 +99,7 @@ class RunResult:
     stroke_limited_s: float
     force_limited_steps: np.ndarray  # (S,) bool: the force guard held the reference at this step
     stroke_limited_steps: np.ndarray  # (S,) bool: a reference stroke was clamped
+    engaged: np.ndarray  # (S,) bool: the reference was closed onto the surface, the force controlled
     metrics: dict = field(default_factory=dict)
 
 
@@ -232,6 +233,12 @@ def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list
     out = []
     for b, s in enumerate(scenarios):
         m = force_metrics(time, rec["force"][b], batch.force_ref[b], s.transient, s.final_window)
+        m.update(contact_metrics(time, rec["force"][b], batch.force_ref[b], rec["engaged"][b], s.contact_transient,
+                                 s.contact_band, settings.contact_threshold))
+        gap = batch.side[b] * (batch.surface_z[b] - references[b].pose[:, 2])
+        short = short_closings(gap, rec["engaged"][b], settings.force_control.release_distance)
+        m.update({"engage_distance_m": settings.force_control.engage_distance, "short_closing_count": int(short.size),
+                  "short_closing_min_gap_m": float(short.min()) if short.size else None})
         lengths = rec["lengths"][b]
         m.update({
             "sim_seconds": float(time[-1]),
@@ -252,7 +259,8 @@ def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list
             force_limited=m["force_limited"], stroke_limited=m["stroke_limited"],
             force_limited_s=float(rec["force_limited"][b].sum() * dt),
             stroke_limited_s=float(rec["stroke_limited"][b].sum() * dt),
-            force_limited_steps=rec["force_limited"][b], stroke_limited_steps=rec["stroke_limited"][b], metrics=m))
+            force_limited_steps=rec["force_limited"][b], stroke_limited_steps=rec["stroke_limited"][b],
+            engaged=rec["engaged"][b], metrics=m))
     return out
 
 
@@ -301,7 +309,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     sigma = inverse_dynamics(robot, p, R, V, V) / Ig if Ig > 0 else np.zeros((B, 6))
 
     # Each step's arrays are new objects, so the records keep references and stack at the end.
-    rec_p, rec_R, rec_len, rec_pid, rec_F, rec_G, rec_d, rec_held = [], [], [], [], [], [], [], []
+    rec_p, rec_R, rec_len, rec_pid, rec_F, rec_G, rec_d, rec_held, rec_eng = [], [], [], [], [], [], [], [], []
     stroke_limited = np.zeros((B, S), dtype=bool)
     eye6 = np.eye(6)
     K_step = Minv = c = None
@@ -364,6 +372,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
         rec_G.append([loop.gain for loop in loops])
         rec_d.append(d_now)
         rec_held.append(helds)
+        rec_eng.append([loop.engaged for loop in loops])
         d_now = [loop.delta for loop in loops]
         if n == S - 1:
             break
@@ -407,7 +416,8 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     lengths = np.stack(rec_len, axis=1)
     rec = {"p": np.stack(rec_p, axis=1), "R": np.stack(rec_R, axis=1), "lengths": lengths,
            "forces": Pg * (l_at - lengths) + Dg * (ldot_ref_at - ldot_at) + Ig * sigma_at, "force": np.array(rec_F).T, "gain": np.array(rec_G).T,
-           "offset": np.array(rec_d).T, "force_limited": np.array(rec_held).T, "stroke_limited": stroke_limited}
+           "offset": np.array(rec_d).T, "force_limited": np.array(rec_held).T, "stroke_limited": stroke_limited,
+           "engaged": np.array(rec_eng).T}
     pose_mod = ref_pose.copy()
     pose_mod[:, :, 2] += side[:, None] * rec["offset"]
     rec["pose_mod"] = pose_mod

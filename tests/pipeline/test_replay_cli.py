@@ -63,10 +63,12 @@ def test_scenario_run_writes_the_design_files(tmp_path, data_dir, capsys):
     assert metrics["sim_seconds"] == pytest.approx(table["time_s"].iloc[-1])
 
 
-def test_trajectory_replay_takes_the_surface_from_the_workspace(tmp_path, data_dir, session):
+def test_trajectory_replay_takes_the_surface_from_the_workspace(tmp_path, data_dir, session, capsys):
     out = tmp_path / "run"
     assert run_cli(data_dir / "scenarios" / "chewing-replay.toml", "--trajectory", session / "jaw_pose.parquet",
                    "--out", out) == 0
+    printed = capsys.readouterr().out
+    assert "figures that apply: the contact phases" in printed and "steady-state error" not in printed
     metrics = json.loads((out / "metrics.json").read_text())
     table = pd.read_parquet(out / "replay.parquet")
     workspace = pd.read_csv(session / "workspace.csv", index_col=0)
@@ -78,6 +80,16 @@ def test_trajectory_replay_takes_the_surface_from_the_workspace(tmp_path, data_d
     np.testing.assert_allclose(table["ref_ry_deg"], np.degrees(truth[:, 4]), atol=1e-4)
     assert table["force_n"].max() > 0.8 * 5.0  # presses as the jaw closes onto the limit
     assert not table["force_n"][truth[:, 2] < -0.008].any()  # and lets go with the mouth open
+    # The jaw closes twice (t = 0 and 2 s): two closed phases, a contact in each, and the
+    # contact-phase figures say so (the step-response keys stay, DESIGN.md's first).
+    assert list(metrics)[:7] == list(DESIGN_METRICS) and metrics["figures_apply"] == "contact phases"
+    assert metrics["closed_phase_count"] == 2 and metrics["closed_phases_with_contact"] == 2
+    assert metrics["contact_count"] == len(metrics["contacts"]) == 2
+    starts = [c["start_s"] for c in metrics["contacts"]]
+    assert starts[0] < 0.2 and abs(starts[1] - 2.0) < 0.3
+    in_contact = table["force_n"] > 0
+    assert metrics["contact_fraction"] == pytest.approx(in_contact.mean())
+    assert table["engaged"].dtype == bool and not table["engaged"][truth[:, 2] < -0.004].any()
 
 
 def test_the_scenario_can_override_the_workspace_surface(tmp_path, data_dir, session):

@@ -10,8 +10,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from replay.contact import Surface, contact_force, contact_wrench, normal_force, sensor_wrench
-from replay.control import (ForceLoop, ImpedanceParams, PidGains, force_guard_depth, impedance_discretisation,
-                            impedance_response, load_control, pid_forces, rate_filter_step)
+from replay.control import (ForceLoop, ImpedanceParams, PidGains, closure_step, force_guard_depth,
+                            impedance_discretisation, impedance_response, load_control, pid_forces, rate_filter_step)
 from replay.errors import InputError
 
 
@@ -119,6 +119,65 @@ def test_a_reference_that_only_reaches_the_surface_engages_and_lets_go(settings)
     pure = _algebraic_loop(settings, False, 1000.0, z_e=0.0, z_r=None, force_ref=5.0, seconds=4.0, dt=dt,
                            motion=closing)
     assert not pure.any()  # pure impedance never makes contact with a reference that only touches
+
+
+def _closures(gaps, engage=0.002, hysteresis=0.0005):
+    closed, extreme, out = False, math.inf, []
+    for g in gaps:
+        closed, extreme = closure_step(closed, g, extreme, engage, hysteresis)
+        out.append(closed)
+    return np.array(out)
+
+
+def test_closure_step_closes_within_reach_and_opens_when_the_reference_moves_away():
+    rng = np.random.default_rng(2)
+    plateau = 0.0003 + rng.uniform(-0.0002, 0.0002, 200)  # a closed jaw with noise below the hysteresis
+    opening = np.linspace(0.0003, 0.010, 50)
+    closing = opening[::-1]
+    c = _closures(np.r_[np.linspace(0.010, 0.0025, 20), plateau, opening, closing, plateau])
+    assert not c[:20].any()  # 2.5 mm and beyond: open
+    assert c[20:220].all()  # closed through the noisy plateau, no toggling
+    first_open = 220 + np.argmax(opening > plateau.min() + 0.0005)  # 0.5 mm beyond its closest approach
+    assert c[220:first_open].all() and not c[first_open + 1:270].any()
+    assert c[270 + np.argmax(closing <= 0.002):].all()  # closes again within 2 mm
+    assert _closures([0.001])[0]  # a run that starts within reach starts closed
+    # Past the surface (gap < 0) the reference presses by itself: it stays closed while it moves
+    # there (the sinusoid of Fig. 14) and opens only once back out by the hysteresis.
+    sine = -0.005 + 0.002 * np.sin(np.linspace(0, 6 * np.pi, 300))
+    back = np.linspace(-0.003, 0.001, 41)
+    c = _closures(np.r_[np.linspace(0.002, -0.005, 30), sine, back])
+    assert c[:330].all() and c[330 + np.argmax(back > 0.0005) - 1] and not c[330 + np.argmax(back > 0.0005)]
+
+
+def test_a_second_closing_starts_from_the_gain_the_first_found(settings):
+    # An ideal position loop closing onto the surface (z_e = 0) twice: 1 s closed, 0.5 s open
+    # (a raised cosine 12 mm down), 0.3 s closed. Open, the gain is held (nothing to learn there) and the filter
+    # yields to any force, so the platform follows the jaw away; the second closing needs no
+    # integrator run-up.
+    def jaw(t):
+        if t < 1.0 or t >= 1.5:
+            return 0.0
+        return -0.006 * (1.0 - math.cos(2.0 * math.pi * (t - 1.0) / 0.5))
+
+    dt = 2e-3
+    loop = ForceLoop(settings, True, dt, 0.0)
+    F, zeta_c, out, gain = 0.0, 0.0, [], []
+    for n in range(int(1.8 / dt)):
+        zr = jaw(n * dt)
+        d, _, _ = loop.step(F, zeta_c, 5.0, zr, 0.0)
+        zeta_c = zr + d
+        F = 1000.0 * max(0.0, zeta_c)
+        out.append(F)
+        gain.append(loop.gain)
+    F, gain, t = np.array(out), np.array(gain), np.arange(len(out)) * dt
+    assert abs(F[t < 1.0][-1] - 5.0) < 0.05
+    first = t[np.argmax(np.abs(F - 5.0) <= 0.5)]
+    opened = (t > 1.15) & (t < 1.35)
+    assert not F[opened].any() and np.ptp(gain[opened]) == 0.0  # let go, gain held
+    later = t >= 1.5
+    second = t[later][np.argmax(np.abs(F[later] - 5.0) <= 0.5)] - 1.5
+    assert first > 0.2 and second < 0.1  # the integrator's run-up, then none
+    assert np.all(np.abs(F[t > 1.6] - 5.0) <= 0.5), F[t > 1.5][::10]
 
 
 def test_force_guard_holds_an_ideal_loop_below_the_maximum(settings):

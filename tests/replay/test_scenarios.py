@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from replay.errors import InputError
-from replay.scenario import ReferenceMotion, force_metrics, load_scenario
+from replay.scenario import (ReferenceMotion, contact_metrics, force_metrics, load_scenario, phase_runs,
+                             short_closings)
 
 SHIPPED = ("impedance-10N", "fuzzy-10N", "fuzzy-5N-sine")
 
@@ -68,6 +69,8 @@ def _write(tmp_path, data_dir, old: str, new: str, name: str = "s.toml"):
     ("surface_z_m = 0.102", "surface_z_m = 0.099", "contact.surface_z_m"),            # starts in contact
     ("final_window_s = 0.5", "final_window_s = 9.0", "metrics.final_window_s"),
     ("[metrics]", "[metric]", "metric"),
+    ("contact_band_pct = 10.0", "contact_band_pct = 0.0", "metrics.contact_band_pct"),
+    ("contact_transient_s = 0.1\n", "", "metrics.contact_transient_s"),
 ])
 def test_bad_scenarios_give_one_clear_error(tmp_path, data_dir, old, new, key):
     path = _write(tmp_path, data_dir, old, new)
@@ -123,3 +126,44 @@ def test_metrics_of_a_sinusoid_and_of_no_contact():
     assert m["settling_time_s"] is None  # +-0.2 N never stays in a +-2 % (0.1 N) band
     m = force_metrics(t, np.zeros_like(t), np.full_like(t, 5.0), transient=2.0, final_window=2.0)
     assert m["first_contact_s"] is None and m["settling_time_s"] is None and m["peak_force_n"] == 0.0
+
+
+def test_contact_metrics_of_known_contacts():
+    # Three contacts of D = 0.4 s, each F = F_ref (1 - a e^{-s/tau}) from its start (s = 0), then
+    # off: time to +-10 % is tau ln(a / 0.1); after a transient T the error's RMS is
+    # F_ref a sqrt(tau / 2 (e^{-2T/tau} - e^{-2D/tau}) / (D - T)). The third contact happens
+    # while the reference is not closed onto the surface (it is not tracked).
+    dt, tau, a, Fr, D, T = 1e-4, 0.05, 0.9, 5.0, 0.4, 0.1
+    t = np.arange(0, 3.0, dt)
+    F = np.zeros_like(t)
+    closed = np.zeros(t.size, dtype=bool)
+    for k, t0 in enumerate((0.2, 1.0, 2.0)):
+        on = (t >= t0 - dt / 2) & (t < t0 + D - dt / 2)
+        F[on] = Fr * (1 - a * np.exp(-(t[on] - t0) / tau))
+        closed |= on if k < 2 else False
+    closed[(t > 0.1) & (t < 0.7)] = True  # closed a little before and after the first contact
+    m = contact_metrics(t, F, np.full_like(t, Fr), closed, transient=T, band=0.1)
+    assert m["contact_count"] == 3 and m["contact_fraction"] == pytest.approx(3 * D / 3.0, abs=2 * dt)
+    assert m["closed_phase_count"] == 2 and m["closed_phases_with_contact"] == 2
+    assert m["contact_time_to_band_s"] == pytest.approx(tau * math.log(a / 0.1), abs=dt)
+    assert m["contacts_reaching_band"] == 3
+    rms = Fr * a * math.sqrt(tau / 2 * (math.exp(-2 * T / tau) - math.exp(-2 * D / tau)) / (D - T))
+    assert m["contact_rms_error_n"] == pytest.approx(rms, rel=2e-3)
+    assert m["contact_in_band_pct"] == pytest.approx(100 * (D - tau * math.log(a / 0.1)) / (D - T), abs=0.1)
+    c = m["contacts"]
+    assert [x["start_s"] for x in c] == pytest.approx([0.2, 1.0, 2.0], abs=dt)
+    assert c[0]["duration_s"] == pytest.approx(D, abs=dt) and c[2]["rms_error_n"] is None  # not closed
+    assert c[0]["peak_force_n"] == pytest.approx(Fr * (1 - a * math.exp(-D / tau)), rel=1e-3)
+    none = contact_metrics(t, np.zeros_like(t), np.full_like(t, Fr), closed, transient=T, band=0.1)
+    assert none["contact_count"] == 0 and none["contact_rms_error_n"] is None and none["closed_phases_with_contact"] == 0
+
+
+def test_short_closings_are_the_closings_outside_the_closed_phases():
+    t = np.linspace(0, 4, 4001)
+    gap = 0.003 + 0.004 * (0.5 - 0.5 * np.cos(2 * np.pi * t))  # closes to 3 mm four times (between openings)
+    gap[(t > 1.9) & (t < 2.1)] = 0.0  # except once, onto the surface
+    closed = gap < 0.002
+    short = short_closings(gap, closed, 0.0005)
+    np.testing.assert_allclose(short, [0.003, 0.003], atol=1e-9)  # t = 1 and 3 (0 and 4 are the record's ends)
+    assert short_closings(gap, np.ones_like(closed), 0.0005).size == 0
+    assert phase_runs(np.array([0, 1, 1, 0, 1], dtype=bool)) == [(1, 3), (4, 5)]
