@@ -248,32 +248,61 @@ class MarkerDetector:
     def windows(self, image: np.ndarray, points: np.ndarray, radius: np.ndarray) -> Detections:
         """Blobs whose box centre lies within `radius` (K,) px of `points` (K, 2) px.
 
-        Each point's square window is searched on its own (few pixels), with a threshold
-        over the mean level of the window's brightest side; a blob cut by a window's edge is left to
-        the window that holds it whole, and a blob whole in two windows is kept once.
+        Each point's square window (`window_bounds`) is searched on its own (few pixels),
+        with a threshold over the mean level of the window's brightest side; a blob cut by a
+        window's edge is left to the window that holds it whole, and a blob whole in two
+        windows is kept once. (capture.windows does the same for many windows at once.)
         """
         grey = to_grey(image)
-        self._buffers(grey.shape)
-        height, width = grey.shape
-        cfg = self.config
-        rows: dict[tuple[float, float], tuple] = {}
+        rows: list = []
         for (px, py), r in zip(np.asarray(points, dtype=float).tolist(), np.asarray(radius, dtype=float).tolist()):
-            if not (math.isfinite(px) and math.isfinite(py)):
-                continue
-            x0, y0 = max(int(px - r), 0), max(int(py - r), 0)
-            x1, y1 = min(int(px + r) + 1, width), min(int(py + r) + 1, height)
-            if x1 - x0 < 3 or y1 - y0 < 3:
-                continue
-            sub, binary = grey[y0:y1, x0:x1], self._binary[y0:y1, x0:x1]
-            # the brightest side of the window: a window can straddle lit skin and the dark
-            # room, and the marker must stand out from the skin
-            bg = max(cv2.mean(sub[0])[0], cv2.mean(sub[-1])[0], cv2.mean(sub[:, 0])[0], cv2.mean(sub[:, -1])[0])
-            level = int(min(254.0, max(cfg.min_threshold, bg + max(cfg.min_contrast, cfg.relative_threshold * bg))))
-            cv2.threshold(sub, level, 255, cv2.THRESH_BINARY, dst=binary)
-            edges = (x0 > 0, y0 > 0, x1 < width, y1 < height)
-            for cx, cy, a, pk, ct in find_blobs(sub, binary, cfg, level, [(px - x0, py - y0, r * r)], edges):
-                rows[(round(cx + x0, 6), round(cy + y0, 6))] = (cx + x0, cy + y0, a, pk, ct)
-        return Detections.from_rows(list(rows.values()))
+            if math.isfinite(px) and math.isfinite(py) and math.isfinite(r):
+                rows += window_rows(grey, self.config, px, py, r)
+        return Detections.from_rows(unique_rows(rows))
+
+
+def window_bounds(px: float, py: float, radius: float, width: int, height: int) -> tuple[int, int, int] | None:
+    """The window searched about a predicted marker at (px, py): origin (x0, y0) and size
+    2 ceil(radius) + 1, centred on the point's nearest pixel and moved inside a width x
+    height image; None if the image is smaller than that."""
+    half = math.ceil(radius)
+    size = 2 * half + 1
+    if size > width or size > height:
+        return None
+    return min(max(round(px) - half, 0), width - size), min(max(round(py) - half, 0), height - size), size
+
+
+def window_rows(grey: np.ndarray, config: DetectConfig, px: float, py: float, r: float) -> list:
+    """The blobs of one window about (px, py) (`window_bounds`) whose box centre lies within
+    r px of the point, as rows (x, y, area, peak, contrast); a blob touching the window's
+    edge is left out (the window that holds it whole finds it)."""
+    height, width = grey.shape
+    bounds = window_bounds(px, py, r, width, height)
+    if bounds is None:
+        x0, y0, x1, y1 = max(int(px - r), 0), max(int(py - r), 0), min(int(px + r) + 1, width), min(int(py + r) + 1, height)
+        if x1 - x0 < 3 or y1 - y0 < 3:
+            return []
+    else:
+        x0, y0, size = bounds
+        x1, y1 = x0 + size, y0 + size
+    sub = grey[y0:y1, x0:x1]
+    # the brightest side of the window: a window can straddle lit skin and the dark
+    # room, and the marker must stand out from the skin
+    bg = max(cv2.mean(sub[0])[0], cv2.mean(sub[-1])[0], cv2.mean(sub[:, 0])[0], cv2.mean(sub[:, -1])[0])
+    level = int(min(254.0, max(config.min_threshold, bg + max(config.min_contrast, config.relative_threshold * bg))))
+    binary = cv2.threshold(sub, level, 255, cv2.THRESH_BINARY)[1]
+    return [(cx + x0, cy + y0, a, pk, ct)
+            for cx, cy, a, pk, ct in find_blobs(sub, binary, config, level, [(px - x0, py - y0, r * r)],
+                                                (True, True, True, True))]
+
+
+def unique_rows(rows: list, tol_px: float = 0.5) -> list:
+    """Rows (x, y, ...) without repeats: a blob whole in two windows is found by both."""
+    kept: list = []
+    for row in rows:
+        if not any(abs(row[0] - k[0]) < tol_px and abs(row[1] - k[1]) < tol_px for k in kept):
+            kept.append(row)
+    return kept
 
 
 def detect_markers(image: np.ndarray, config: DetectConfig,

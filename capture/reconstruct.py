@@ -34,6 +34,7 @@ from .track import MarkerTracker, TrackConfig
 from .trajectories import MarkerTrajectories
 from .triangulate import TriangulateConfig, triangulate, undistort
 from .video import probe, read_frames
+from .windows import window_blobs, window_detections
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "data" / "reconstruct.toml"
 
@@ -115,7 +116,7 @@ def _worker(path: Path, per_frame: Callable[[np.ndarray], Any], out: queue.Queue
         return False
 
     try:
-        for frame in read_frames(path, "gray"):
+        for frame in read_frames(path, "gray", threads=1):  # the cameras' threads share the cores
             if not put((frame.time_s, per_frame(frame.image))):
                 return
         put(_DONE)
@@ -197,10 +198,15 @@ def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfi
         if count < n_frames:
             times[count] = time_s
         # between full-frame searches, only where the tracker can use what is found
-        areas = [None] * len(images) if count % detect.full_frame_every == 0 else \
-            tracker.search_areas(detect.search_margin_px)
-        tracker.update([(detector(image) if area is None else detector.windows(image, area.points, area.radius)).centres
-                        for detector, image, area in zip(detectors, images, areas)])
+        plan = None if count % detect.full_frame_every == 0 else tracker.search_plan(detect.search_margin_px)
+        if plan is None:
+            tracker.update([detector(image).centres for detector, image in zip(detectors, images)])
+        else:
+            blobs = window_blobs(images, plan.points, plan.radius, detect)
+            if blobs.mixed:
+                tracker.update([d.centres for d in window_detections(images, plan.points, plan.radius, blobs, detect)])
+            else:
+                tracker.update_windows(blobs.centres)
         count += 1
     return count
 

@@ -40,7 +40,7 @@ from .camera import Rig
 from .identify import (candidate_points, epipolar_distances, fundamental_matrix, match_shape,
                        normalized_projections, pinhole_projections, project_pinhole)
 from .markerset import MarkerSet
-from .triangulate import RigGeometry, TriangulateConfig, triangulate, triangulate_normalized
+from .triangulate import RigGeometry, TriangulateConfig, linear_points, triangulate, triangulate_normalized
 
 
 @dataclass(frozen=True)
@@ -98,11 +98,11 @@ class _State:
 
 
 @dataclass
-class SearchArea:
-    """Where to look in one image: region (x0, y0, x1, y1) px, and within it discs around
-    `points` (K, 2) px of `radius` (K,) px; blobs outside every disc are of no use."""
+class SearchPlan:
+    """Where to look in the next frame: a window about each marker's predicted position
+    in each camera, points (C, M, 2) distorted px and radius (C, M) px (NaN: no window);
+    blobs whose box centre lies further from every point are of no use."""
 
-    region: tuple[int, int, int, int]
     points: np.ndarray
     radius: np.ndarray
 
@@ -143,6 +143,8 @@ class MarkerTracker:
         self._shape: np.ndarray | None = None  # (M, 3) measured at identification
         n_cams, n_markers = len(rig), len(marker_set)
         self._empty = np.full((n_cams, n_markers, 2), np.nan)
+        self._other = ~np.eye(n_markers, dtype=bool)
+        self._planned: tuple | None = None  # (frame, predicted (M, 3), projections (C, M, 2)) of search_plan
 
     # ---- public -------------------------------------------------------------
     @property
@@ -163,39 +165,56 @@ class MarkerTracker:
             return
         self._labels.append(self._step(views, self._state))
 
-    def search_areas(self, margin_px: float) -> list[SearchArea | None]:
+    def search_plan(self, margin_px: float) -> SearchPlan | None:
         """Where each camera's next frame can hold detections the tracker will use.
 
         Around the projection of each marker's predicted position: its gate, or for a
         marker whose position is extrapolated the rescue radius seen from the camera if
-        larger, plus `margin_px` (a blob's own size). None (the whole image) before
-        identification or while a body is lost (it is looked for anywhere, see `_reacquire`).
+        larger, plus `margin_px` (a blob's own size). None (search the whole images)
+        before identification or while a body is lost (it is looked for anywhere, see
+        `_reacquire`); a window is NaN where a marker is behind a camera.
         """
         state = self._state
         if state is None or (state.lost >= self.config.reacquire_after_frames).any():
-            return [None] * len(self.rig)
+            return None
         cfg = self.config
         predicted = state.position + state.velocity
         gate = self._gate(state)
         rescue = np.minimum(self._innovation + cfg.rescue_growth_mm * 1e-3 * state.age, cfg.rescue_radius_mm * 1e-3)
-        px, depth = self._project_all(predicted)  # (C, M, 2), (C, M)
+        px, uv, depth = self._project_all(predicted)  # (C, M, 2), (C, M, 2), (C, M)
+        self._planned = (self.n_frames, predicted, uv)
         with np.errstate(invalid="ignore", divide="ignore"):
             radius = np.maximum(gate, np.where(state.age > 0, rescue * self._focal[:, None] / depth, 0.0)) + margin_px
-        areas: list[SearchArea | None] = []
-        for c, cam in enumerate(self.rig):
-            if not np.isfinite(px[c]).all() or not np.isfinite(radius[c]).all():
-                areas.append(None)
-                continue
-            lo = np.floor((px[c] - radius[c][:, None]).min(axis=0)).astype(int)
-            hi = np.ceil((px[c] + radius[c][:, None]).max(axis=0)).astype(int)
-            x0, y0 = max(lo[0], 0), max(lo[1], 0)
-            x1, y1 = min(hi[0], cam.width), min(hi[1], cam.height)
-            areas.append(SearchArea((x0, y0, x1, y1), px[c], radius[c]) if x1 > x0 and y1 > y0 else None)
-        return areas
+        return SearchPlan(px, np.where(np.isfinite(px[..., 0]), radius, np.nan))
 
-    def _project_all(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(M, 3) world points -> distorted pixels (C, M, 2) in every camera and depths (C, M)
-        (capture.camera's model, all cameras at once; NaN behind a camera)."""
+    def update_windows(self, centres: np.ndarray) -> None:
+        """One frame whose detections are the blobs found in the windows of `search_plan`:
+        centres (C, M, 2) distorted px, the blob of marker m's window in camera c (NaN
+        where none), and nothing else found in those windows.
+
+        The same result as `update` with these detections, faster in the common case:
+        each marker's window holds at most its own blob, so its gate does too, and
+        assignment, triangulation and the checks of `_step` run on arrays (`_step_clean`);
+        anything else (a blob in two windows, a marker left with one view, a check that
+        fails) goes through `_step`.
+        """
+        if self._state is not None:
+            labels = self._step_clean(centres, self._state)
+            if labels is not None:
+                self._labels.append(labels)
+                return
+        lists = []
+        for c in centres:
+            c = c[np.isfinite(c[:, 0])]
+            # a blob found in two windows is one detection
+            near = (np.abs(c[:, None] - c[None]).max(axis=-1) < 0.5) & np.tri(len(c), k=-1, dtype=bool)
+            lists.append(c[~near.any(axis=1)])
+        self.update(lists)
+
+    def _project_all(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, 3) world points -> distorted pixels (C, M, 2) in every camera (capture.camera's
+        model, all cameras at once), undistorted pixels (C, M, 2) and depths (C, M); NaN
+        behind a camera."""
         pc = np.einsum("cij,mj->cmi", self._R, points) + self._t[:, None]
         depth = pc[..., 2]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -209,8 +228,12 @@ class MarkerTracker:
         u = K[:, 0, 0, None] * xd + K[:, 0, 1, None] * yd + K[:, 0, 2, None]
         v = K[:, 1, 1, None] * yd + K[:, 1, 2, None]
         px = np.stack([u, v], axis=-1)
-        px[depth <= 0] = np.nan
-        return px, depth
+        uv = np.stack([K[:, 0, 0, None] * x + K[:, 0, 1, None] * y + K[:, 0, 2, None],
+                       K[:, 1, 1, None] * y + K[:, 1, 2, None]], axis=-1)
+        behind = depth <= 0
+        px[behind] = np.nan
+        uv[behind] = np.nan
+        return px, uv, depth
 
     def labelled_pixels(self) -> np.ndarray:
         """(F, C, M, 2) labelled distorted pixels of every frame so far (NaN where not found)."""
@@ -265,6 +288,73 @@ class MarkerTracker:
     def _gate(self, state: _State) -> np.ndarray:
         cfg = self.config
         return np.minimum(cfg.gate_px + cfg.gate_growth_px * state.age, cfg.max_gate_px)
+
+    def _step_clean(self, centres: np.ndarray, state: _State) -> np.ndarray | None:
+        """`_step` for a frame whose detections are one blob (or none) per marker and camera,
+        centres (C, M, 2) distorted px (NaN: none), each in its marker's window only; None
+        (and `state` untouched) unless every marker is reconstructed from two or more views
+        and passes every check, when `_step` would do exactly this."""
+        cfg = self.config
+        found = np.isfinite(centres[..., 0])                              # (C, M)
+        with np.errstate(invalid="ignore"):
+            dx = np.abs(centres[:, :, None, 0] - centres[:, None, :, 0])   # (C, M, M)
+        if ((dx < 0.5) & self._other).any() and self._shared_blob(centres):
+            return None   # one blob in two markers' windows: the assignment decides
+        xn = np.full(centres.shape, np.nan)
+        for c, cam in enumerate(self.rig):
+            if found[c].any():
+                xn[c, found[c]] = cam.undistort_pixels(centres[c, found[c]])
+        uv = np.einsum("cij,cmj->cmi", self._K[:, :2, :2], xn) + self._K[:, None, :2, 2]
+        predicted, projected = self._prediction(state)
+        with np.errstate(invalid="ignore"):
+            gap = np.sqrt(((uv - projected) ** 2).sum(axis=-1))
+            chosen = gap < self._gate(state)
+        gap[~chosen] = np.inf
+        # as _step: a view much further from the prediction than the marker's others is dropped
+        ranked = np.sort(gap, axis=0)
+        count = chosen.sum(axis=0)
+        typical = 0.5 * (np.take_along_axis(ranked, ((count - 1).clip(0) // 2)[None], 0)[0]
+                         + np.take_along_axis(ranked, (count.clip(1) // 2 - (count == 0))[None], 0)[0])
+        chosen &= ~((count >= 2) & (gap > np.maximum(cfg.outlier_factor * typical, cfg.outlier_floor_px)))
+        if (chosen.sum(axis=0) < 2).any():
+            return None
+        geo = self._geometry
+        points = linear_points(geo, xn, chosen.astype(float))
+        h = np.einsum("cij,nj->cni", geo.projections[:, :, :3], points) + geo.projections[:, None, :, 3]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            errors = geo.focal[:, None] * np.sqrt(((h[..., :2] / h[..., 2:3] - xn) ** 2).sum(axis=-1))
+            jump = np.sqrt(((points - predicted) ** 2).sum(axis=1))
+            diff = points[:, None] - points[None]
+            off_shape = np.abs(np.sqrt((diff * diff).sum(axis=-1)) - self._shape_distances) > cfg.shape_tol_mm * 1e-3
+        if ((chosen & ~(errors <= self.tri_config.max_reprojection_px)).any()
+                or ((state.age == 0) & state.trusted & ~(jump <= self._innovation)).any()
+                or (off_shape & self._same_body).any()):
+            return None
+        # every marker measured: _advance's update
+        step = points - state.position
+        both = state.trusted & ((step * step).sum(axis=1) < (cfg.max_step_mm * 1e-3) ** 2)
+        state.velocity = np.where(both[:, None], step, state.velocity * cfg.velocity_damping)
+        state.position = points
+        state.trusted[:] = True
+        state.age[:] = 0
+        state.lost[:] = 0
+        return np.where(chosen[..., None], centres, np.nan)
+
+    @staticmethod
+    def _shared_blob(centres: np.ndarray) -> bool:
+        """Whether one blob (within 0.5 px) is in two markers' windows of a camera."""
+        with np.errstate(invalid="ignore"):
+            apart = np.abs(centres[:, :, None] - centres[:, None]).max(axis=-1)
+        return bool(((apart < 0.5) & ~np.eye(centres.shape[1], dtype=bool)).any())
+
+    def _prediction(self, state: _State) -> tuple[np.ndarray, np.ndarray]:
+        """The markers' predicted positions (M, 3) and their projections (C, M, 2) in
+        undistorted px (as `search_plan` made them for this frame, or anew)."""
+        planned = self._planned
+        if planned is not None and planned[0] == self.n_frames:
+            return planned[1], planned[2]
+        predicted = state.position + state.velocity
+        return predicted, project_pinhole(self._P, predicted)
 
     def _step(self, views: _Views, state: _State) -> np.ndarray:
         """Label one frame and advance `state` in place; returns (C, M, 2) labelled pixels."""

@@ -1,0 +1,173 @@
+"""Detection in the windows around predicted markers, all windows of a frame at once.
+
+While tracking, each camera's image is searched only in a window about each marker's
+predicted position (capture.detect.window_bounds: a square of half-size ceil(radius)
+about the point's nearest pixel). Almost every such window holds one round blob, the
+marker, and nothing else. Those are measured together, vectorised over the windows
+of all cameras: the same threshold as the per-window method (capture.detect.window_rows,
+over the mean level of the window's brightest side), the same intensity-weighted
+centre and the same acceptance tests (area, contrast, box centre within the radius),
+with the sums along rows and columns done by matrix products (a few numpy calls for
+the whole frame instead of a dozen OpenCV calls per window, whose per-call cost is most
+of what a window of a few thousand pixels takes). A window holding anything else
+(two blobs, a blob cut by the window's edge, a blob not plainly round, which the
+per-window method may split or reject by its outline) is MIXED: `window_detections`
+searches it with the per-window method.
+
+Shapes: C cameras, K windows per camera; points (C, K, 2) distorted px, NaN where no
+window; radius (C, K) px.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .detect import DetectConfig, Detections, unique_rows, window_bounds, window_rows
+
+#: Status of a window: nothing accepted in it, one blob measured, or anything else.
+NONE, BLOB, MIXED = 0, 1, 2
+
+#: A window's blob is measured here when it is plainly one round blob: its pixels above
+#: the threshold fill at least this much of their bounding box (a disc 0.79; two touching
+#: discs side by side also 0.79, but elongated 2.2; diagonal ones 0.5) ...
+CLEAN_FILL = 0.6
+#: ... and the ratio of the principal axes of its intensity is at most this (two touching
+#: discs: 2.2; a marker blurred by its motion over the exposure: below 1.5).
+CLEAN_ELONGATION = 2.0
+
+
+@dataclass
+class WindowBlobs:
+    """What `window_blobs` found: rows (C, K, 5) x, y, area, peak, contrast of each window's
+    one blob (NaN where none); status (C, K) NONE, BLOB or MIXED."""
+
+    rows: np.ndarray
+    status: np.ndarray
+
+    @property
+    def centres(self) -> np.ndarray:
+        """(C, K, 2) px, NaN where the window holds no measured blob."""
+        return self.rows[..., :2]
+
+    @property
+    def mixed(self) -> bool:
+        return bool((self.status == MIXED).any())
+
+
+def window_blobs(images: Sequence[np.ndarray], points: np.ndarray, radius: np.ndarray,
+                 config: DetectConfig) -> WindowBlobs:
+    """The one blob of every window about `points` (C, K, 2) px with `radius` (C, K) px in
+    `images` (C grey (H, W) uint8); see the module docstring."""
+    n_cams, n_win = points.shape[:2]
+    rows = np.full((n_cams * n_win, 5), np.nan)
+    status = np.full(n_cams * n_win, NONE, dtype=np.int8)
+    flat_p = points.reshape(-1, 2)
+    flat_r = np.asarray(radius, dtype=float).ravel()
+    valid = np.isfinite(flat_p).all(axis=1) & np.isfinite(flat_r)
+    half = np.ceil(np.where(valid, flat_r, -1.0)).astype(int)
+    cams = np.repeat(np.arange(n_cams), n_win)
+    shapes = np.array([image.shape for image in images])[cams]                  # (C K, 2): h, w
+    size = 2 * half + 1
+    # window_bounds, for all windows at once
+    fits = valid & (size[:, None] <= shapes).all(axis=1)
+    status[valid & ~fits] = MIXED      # an image smaller than the window: the per-window method
+    with np.errstate(invalid="ignore"):
+        centre = np.rint(np.where(fits[:, None], flat_p, 0.0)).astype(int)
+    origin = np.clip(centre - half[:, None], 0, shapes[:, ::-1] - size[:, None])  # (C K, 2): x0, y0
+    for h in np.unique(half[fits]).tolist():
+        sel = np.flatnonzero(fits & (half == h))
+        side = 2 * h + 1
+        crops = np.empty((len(sel), side, side), np.uint8)
+        for k, (g, x0, y0) in enumerate(zip(sel.tolist(), origin[sel, 0].tolist(), origin[sel, 1].tolist())):
+            crops[k] = images[cams[g]][y0:y0 + side, x0:x0 + side]
+        status[sel], rows[sel] = _measure(crops, config, flat_p[sel] - origin[sel], flat_r[sel], origin[sel])
+    return WindowBlobs(rows.reshape(n_cams, n_win, 5), status.reshape(n_cams, n_win))
+
+
+def _measure(crops: np.ndarray, config: DetectConfig, points: np.ndarray, radius: np.ndarray,
+             origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Status (G,) and rows (G, 5) of windows crops (G, S, S) uint8 about points (G, 2)
+    (crop px) with radii (G,), cut out at origin (G, 2) (image px).
+
+    The weights (grey level above the window's threshold) are summed along rows and
+    columns by matrix products; the moments of a window holding one blob are that blob's.
+    Its area, peak and darkest pixel around it (the contrast) come from a patch about its
+    bounding box (the box and `roi_margin_px`, as the per-window method looks).
+    """
+    n, size = crops.shape[:2]
+    sides = np.concatenate([crops[:, [0, -1]].sum(axis=2, dtype=np.int32),
+                            crops[:, :, [0, -1]].sum(axis=1, dtype=np.int32)], axis=1)     # (G, 4)
+    bg = sides.max(axis=1) / size
+    level = np.floor(np.clip(bg + np.maximum(config.min_contrast, config.relative_threshold * bg),
+                             config.min_threshold, 254.0)).astype(np.uint8)
+    # the weights: grey level above the threshold (saturating subtraction)
+    weights = cv2.subtract(crops.reshape(n * size, size),
+                           np.broadcast_to(level[:, None, None], crops.shape).reshape(n * size, size))
+    weights = weights.reshape(crops.shape).astype(np.float32)
+    ones = np.ones(size, np.float32)
+    coord = np.arange(size, dtype=np.float32) - size // 2
+    sums = np.stack([weights @ ones, np.matmul(weights.transpose(0, 2, 1), ones), weights @ coord],
+                    axis=1).astype(float)                                     # (G, 3, S): rows, columns, rows' w x
+    seen = sums[:, :2] > 0                                                    # (G, 2, S): lit rows, columns
+    runs = seen[:, :, 0] + (seen[:, :, 1:] & ~seen[:, :, :-1]).sum(axis=2)
+    status = np.where(runs[:, 0] > 0, MIXED, NONE).astype(np.int8)
+    rows = np.full((n, 5), np.nan)
+    # one run of lit rows and of lit columns, off the window's edge: one blob, whole
+    idx = np.flatnonzero((runs == 1).all(axis=1) & ~(seen[:, :, 0] | seen[:, :, -1]).any(axis=1))
+    if idx.size == 0:
+        return status, rows
+    seen, sums = seen[idx], sums[idx]
+    first, last = seen.argmax(axis=2), size - seen[:, :, ::-1].argmax(axis=2)          # (P, 2): y, x
+    box = last - first                                                                # (P, 2): h, w
+    u = coord.astype(float)
+    m00 = sums[:, 0].sum(axis=1)
+    mean = sums[:, :2] @ u / m00[:, None]                                             # (P, 2): y, x
+    second = sums[:, :2] @ (u * u) / m00[:, None] - mean * mean                       # mu02, mu20
+    mu11 = sums[:, 2] @ u / m00 - mean[:, 0] * mean[:, 1]
+    spread = np.sqrt(4 * mu11 * mu11 + (second[:, 0] - second[:, 1]) ** 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        elongation = np.sqrt((second.sum(axis=1) + spread) / (second.sum(axis=1) - spread))
+    margin = config.roi_margin_px
+    lo, hi = np.maximum(first - margin, 0), np.minimum(last + margin, size)           # (P, 2)
+    patch = int((hi - lo).max())
+    start = np.minimum(lo, size - patch)
+    g, s0, s1 = crops.strides
+    pix = np.lib.stride_tricks.as_strided(crops, (n, size - patch + 1, size - patch + 1, patch, patch),
+                                          (g, s0, s1, s0, s1), writeable=False)[idx, start[:, 0], start[:, 1]]
+    pos = start[:, :, None] + np.arange(patch)                                         # (P, 2, patch)
+    within = (pos >= lo[:, :, None]) & (pos < hi[:, :, None])
+    flat = pix.reshape(len(idx), -1)
+    area = (flat > level[idx, None]).sum(axis=1)
+    peak = flat.max(axis=1).astype(float)
+    darkest = np.where((within[:, 0, :, None] & within[:, 1, None, :]).reshape(len(idx), -1), flat, 255).min(axis=1)
+    contrast = peak - darkest
+    box_area = box[:, 0] * box[:, 1]
+    centre = first + box / 2                                                          # (P, 2): y, x
+    near = ((centre[:, ::-1] - points[idx]) ** 2).sum(axis=1) <= radius[idx] ** 2
+    clean = (area >= CLEAN_FILL * box_area) & (elongation <= CLEAN_ELONGATION)
+    accepted = (clean & (box_area >= config.min_area_px) & (area >= config.min_area_px)
+                & (area <= config.max_area_px) & (contrast >= config.min_contrast) & near)
+    status[idx[clean]] = NONE
+    status[idx[accepted]] = BLOB
+    found = idx[accepted]
+    rows[found, :2] = mean[accepted, ::-1] + size // 2 + origin[found]
+    rows[found, 2], rows[found, 3], rows[found, 4] = area[accepted], peak[accepted], contrast[accepted]
+    return status, rows
+
+
+def window_detections(images: Sequence[np.ndarray], points: np.ndarray, radius: np.ndarray,
+                      blobs: WindowBlobs, config: DetectConfig) -> list[Detections]:
+    """Every blob found in each camera's windows: the measured ones, and those of the MIXED
+    windows by the per-window method (capture.detect.window_rows); a blob whole in two
+    windows once. One Detections per camera (what `MarkerDetector.windows` finds)."""
+    out = []
+    for c, image in enumerate(images):
+        rows = [tuple(r) for r in blobs.rows[c][blobs.status[c] == BLOB].tolist()]
+        for k in np.flatnonzero(blobs.status[c] == MIXED).tolist():
+            rows += window_rows(image, config, float(points[c, k, 0]), float(points[c, k, 1]), float(radius[c, k]))
+        out.append(Detections.from_rows(unique_rows(rows)))
+    return out
