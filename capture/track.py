@@ -144,6 +144,7 @@ class MarkerTracker:
         n_cams, n_markers = len(rig), len(marker_set)
         self._empty = np.full((n_cams, n_markers, 2), np.nan)
         self._other = ~np.eye(n_markers, dtype=bool)
+        self._columns = np.arange(n_markers)
         self._planned: tuple | None = None  # (frame, predicted (M, 3), projections (C, M, 2)) of search_plan
 
     # ---- public -------------------------------------------------------------
@@ -313,9 +314,11 @@ class MarkerTracker:
         # as _step: a view much further from the prediction than the marker's others is dropped
         ranked = np.sort(gap, axis=0)
         count = chosen.sum(axis=0)
-        typical = 0.5 * (np.take_along_axis(ranked, ((count - 1).clip(0) // 2)[None], 0)[0]
-                         + np.take_along_axis(ranked, (count.clip(1) // 2 - (count == 0))[None], 0)[0])
-        chosen &= ~((count >= 2) & (gap > np.maximum(cfg.outlier_factor * typical, cfg.outlier_floor_px)))
+        if (count < 2).any():
+            return None
+        cols = self._columns
+        typical = 0.5 * (ranked[(count - 1) // 2, cols] + ranked[count // 2, cols])   # median of each marker's views
+        chosen &= ~(gap > np.maximum(cfg.outlier_factor * typical, cfg.outlier_floor_px))
         if (chosen.sum(axis=0) < 2).any():
             return None
         geo = self._geometry

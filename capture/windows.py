@@ -64,26 +64,26 @@ def window_blobs(images: Sequence[np.ndarray], points: np.ndarray, radius: np.nd
     `images` (C grey (H, W) uint8); see the module docstring."""
     n_cams, n_win = points.shape[:2]
     rows = np.full((n_cams * n_win, 5), np.nan)
-    status = np.full(n_cams * n_win, NONE, dtype=np.int8)
+    status = np.zeros(n_cams * n_win, dtype=np.int8)            # NONE
     flat_p = points.reshape(-1, 2)
     flat_r = np.asarray(radius, dtype=float).ravel()
-    valid = np.isfinite(flat_p).all(axis=1) & np.isfinite(flat_r)
+    valid = ~np.isnan(flat_p.sum(axis=1) + flat_r)
     half = np.ceil(np.where(valid, flat_r, -1.0)).astype(int)
-    cams = np.repeat(np.arange(n_cams), n_win)
-    shapes = np.array([image.shape for image in images])[cams]                  # (C K, 2): h, w
     size = 2 * half + 1
+    cams = np.repeat(np.arange(n_cams), n_win)
+    limits = np.array([image.shape[::-1] for image in images])[cams] - size[:, None]   # (C K, 2): W - S, H - S
     # window_bounds, for all windows at once
-    fits = valid & (size[:, None] <= shapes).all(axis=1)
+    fits = valid & (limits >= 0).all(axis=1)
     status[valid & ~fits] = MIXED      # an image smaller than the window: the per-window method
-    with np.errstate(invalid="ignore"):
-        centre = np.rint(np.where(fits[:, None], flat_p, 0.0)).astype(int)
-    origin = np.clip(centre - half[:, None], 0, shapes[:, ::-1] - size[:, None])  # (C K, 2): x0, y0
-    for h in np.unique(half[fits]).tolist():
-        sel = np.flatnonzero(fits & (half == h))
+    origin = np.minimum(np.maximum(np.rint(np.where(fits[:, None], flat_p, 0.0)).astype(int) - half[:, None], 0),
+                        limits)                                                 # (C K, 2): x0, y0
+    sizes = half[fits]
+    for h in ([int(sizes[0])] if sizes.size and (sizes == sizes[0]).all() else np.unique(sizes).tolist()):
+        sel = np.flatnonzero(fits & (half == h)) if len(sizes) < len(half) or h != sizes[0] else np.arange(len(half))
         side = 2 * h + 1
         crops = np.empty((len(sel), side, side), np.uint8)
-        for k, (g, x0, y0) in enumerate(zip(sel.tolist(), origin[sel, 0].tolist(), origin[sel, 1].tolist())):
-            crops[k] = images[cams[g]][y0:y0 + side, x0:x0 + side]
+        for k, (c, x0, y0) in enumerate(zip(cams[sel].tolist(), origin[sel, 0].tolist(), origin[sel, 1].tolist())):
+            crops[k] = images[c][y0:y0 + side, x0:x0 + side]
         status[sel], rows[sel] = _measure(crops, config, flat_p[sel] - origin[sel], flat_r[sel], origin[sel])
     return WindowBlobs(rows.reshape(n_cams, n_win, 5), status.reshape(n_cams, n_win))
 
@@ -95,19 +95,24 @@ def _measure(crops: np.ndarray, config: DetectConfig, points: np.ndarray, radius
 
     The weights (grey level above the window's threshold) are summed along rows and
     columns by matrix products; the moments of a window holding one blob are that blob's.
-    Its area, peak and darkest pixel around it (the contrast) come from a patch about its
-    bounding box (the box and `roi_margin_px`, as the per-window method looks).
+    Contrast: the per-window method takes the peak over the darkest pixel within the
+    blob's box and margin; off the window's edge that ring holds pixels at or below the
+    threshold, so a peak at least `min_contrast` above the threshold passes for certain,
+    and a fainter blob is left to the per-window method (MIXED).
     """
     n, size = crops.shape[:2]
-    sides = np.concatenate([crops[:, [0, -1]].sum(axis=2, dtype=np.int32),
-                            crops[:, :, [0, -1]].sum(axis=1, dtype=np.int32)], axis=1)     # (G, 4)
+    flat = crops.reshape(n * size, size)
+    edges = flat[:, ::size - 1].reshape(n, size, 2).astype(np.float32)                # left, right columns
+    sides = np.concatenate([crops[:, ::size - 1].sum(axis=2, dtype=np.int32),           # top, bottom rows
+                            np.matmul(np.ones(size, np.float32), edges)], axis=1)        # (G, 4)
     bg = sides.max(axis=1) / size
-    level = np.floor(np.clip(bg + np.maximum(config.min_contrast, config.relative_threshold * bg),
-                             config.min_threshold, 254.0)).astype(np.uint8)
-    # the weights: grey level above the threshold (saturating subtraction)
-    weights = cv2.subtract(crops.reshape(n * size, size),
-                           np.broadcast_to(level[:, None, None], crops.shape).reshape(n * size, size))
-    weights = weights.reshape(crops.shape).astype(np.float32)
+    level = np.floor(np.minimum(np.maximum(bg + np.maximum(config.min_contrast, config.relative_threshold * bg),
+                                           config.min_threshold), 254.0)).astype(np.uint8)
+    # the weights: grey level above the threshold (saturating subtraction), and the pixels lit
+    above = cv2.subtract(flat, np.repeat(level, size * size).reshape(n * size, size))
+    lit_rows = cv2.reduce(cv2.threshold(above, 0, 1, cv2.THRESH_BINARY)[1], 1, cv2.REDUCE_SUM,
+                          dtype=cv2.CV_32S).reshape(n, size)                             # (G, S) pixels lit per row
+    weights = above.reshape(crops.shape).astype(np.float32)
     ones = np.ones(size, np.float32)
     coord = np.arange(size, dtype=np.float32) - size // 2
     sums = np.stack([weights @ ones, np.matmul(weights.transpose(0, 2, 1), ones), weights @ coord],
@@ -131,31 +136,21 @@ def _measure(crops: np.ndarray, config: DetectConfig, points: np.ndarray, radius
     spread = np.sqrt(4 * mu11 * mu11 + (second[:, 0] - second[:, 1]) ** 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         elongation = np.sqrt((second.sum(axis=1) + spread) / (second.sum(axis=1) - spread))
-    margin = config.roi_margin_px
-    lo, hi = np.maximum(first - margin, 0), np.minimum(last + margin, size)           # (P, 2)
-    patch = int((hi - lo).max())
-    start = np.minimum(lo, size - patch)
-    g, s0, s1 = crops.strides
-    pix = np.lib.stride_tricks.as_strided(crops, (n, size - patch + 1, size - patch + 1, patch, patch),
-                                          (g, s0, s1, s0, s1), writeable=False)[idx, start[:, 0], start[:, 1]]
-    pos = start[:, :, None] + np.arange(patch)                                         # (P, 2, patch)
-    within = (pos >= lo[:, :, None]) & (pos < hi[:, :, None])
-    flat = pix.reshape(len(idx), -1)
-    area = (flat > level[idx, None]).sum(axis=1)
-    peak = flat.max(axis=1).astype(float)
-    darkest = np.where((within[:, 0, :, None] & within[:, 1, None, :]).reshape(len(idx), -1), flat, 255).min(axis=1)
-    contrast = peak - darkest
+    area = lit_rows[idx].sum(axis=1)
+    peak = crops[idx].reshape(len(idx), -1).max(axis=1).astype(float)
     box_area = box[:, 0] * box[:, 1]
     centre = first + box / 2                                                          # (P, 2): y, x
     near = ((centre[:, ::-1] - points[idx]) ** 2).sum(axis=1) <= radius[idx] ** 2
-    clean = (area >= CLEAN_FILL * box_area) & (elongation <= CLEAN_ELONGATION)
+    clean = ((area >= CLEAN_FILL * box_area) & (elongation <= CLEAN_ELONGATION)
+             & (peak - level[idx] >= config.min_contrast))
     accepted = (clean & (box_area >= config.min_area_px) & (area >= config.min_area_px)
-                & (area <= config.max_area_px) & (contrast >= config.min_contrast) & near)
+                & (area <= config.max_area_px) & near)
     status[idx[clean]] = NONE
     status[idx[accepted]] = BLOB
     found = idx[accepted]
     rows[found, :2] = mean[accepted, ::-1] + size // 2 + origin[found]
-    rows[found, 2], rows[found, 3], rows[found, 4] = area[accepted], peak[accepted], contrast[accepted]
+    # the contrast reported is its lower bound, peak over threshold (see above)
+    rows[found, 2], rows[found, 3], rows[found, 4] = area[accepted], peak[accepted], (peak - level[idx])[accepted]
     return status, rows
 
 
