@@ -53,7 +53,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import expm
 
 from .config import Section, read_toml
 from .fuzzy import FuzzySystem, FuzzyVariable, check_variable, evaluate, evaluate_batch, snap_to_grid
@@ -155,8 +154,24 @@ def impedance_discretisation(params: ImpedanceParams, dt: float) -> tuple[np.nda
     aug = np.zeros((3, 3))
     aug[:2, :2] = A
     aug[:2, 2] = Bv
-    E = expm(aug * dt)
+    E = _expm_small(aug * dt)
     return E[:2, :2].copy(), E[:2, 2].copy()
+
+
+def _expm_small(A: np.ndarray) -> np.ndarray:
+    """exp(A) of a small square matrix: scaling and squaring of the Taylor series (degree 18 on a
+    norm <= 1/2: truncation below 1e-22). Not scipy.linalg.expm: its BLAS call leaves scipy's
+    OpenBLAS worker thread spinning for ~0.1 s, a second core busy behind every run."""
+    norm = float(np.abs(A).sum(axis=1).max())
+    s = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0 else 0
+    X = A / 2.0 ** s
+    E = term = np.eye(len(A))
+    for k in range(1, 19):
+        term = term @ X / k
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E
 
 
 def impedance_response(params: ImpedanceParams, force: np.ndarray, dt: float) -> np.ndarray:

@@ -16,11 +16,14 @@ with J the inverse Jacobian (eq. 4), f the six leg forces (positive extends the 
 signs for w and f.) `mass_matrix` is M, `bias_forces` is c, `gravity_forces` its gravity
 part; `inverse_dynamics` gives f, `forward_dynamics` gives t'.
 Every function is vectorised over N samples: p (N, 3) m, R (N, 3, 3), twist and
-twist_dot (N, 6) in m/s, rad/s, m/s^2, rad/s^2; forces in N, moments in N m.
+twist_dot (N, 6) in m/s, rad/s, m/s^2, rad/s^2; forces in N, moments in N m. The two
+`_one` functions at the end are M and c for one state on Python floats, for the closed
+loop's refresh (replay.loop), where numpy's per-call cost on 6-element arrays dominates.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -217,3 +220,181 @@ def forward_dynamics(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarr
     if wrench is not None:
         rhs = rhs + np.broadcast_to(np.reshape(wrench, (-1, 6)), rhs.shape)
     return np.linalg.solve(mass_matrix(robot, p, R), rhs[..., None])[..., 0]
+
+
+# --- one state in plain floats (the closed loop's refresh of c) -----------------------------
+
+def _leg_constants(robot: Robot) -> tuple:
+    """The per-leg and platform constants bias_forces_one needs, as Python floats (cached on
+    the robot object, which is frozen: its arrays do not change)."""
+    cached = robot.__dict__.get("_bias_constants")
+    if cached is None:
+        legs = tuple(tuple(a) + tuple(b) + tuple(u) for a, b, u in zip(
+            robot.base_points.tolist(), robot.platform_points.tolist(), robot.base_joint_axes.tolist()))
+        cached = (legs, float(robot.cylinder_mass), float(robot.piston_mass), float(robot.cylinder_com),
+                  float(robot.piston_com), float(robot.cylinder_inertia[0] + robot.piston_inertia[0]),
+                  float(robot.cylinder_inertia[1] + robot.piston_inertia[1]), float(robot.platform_mass),
+                  tuple(robot.platform_com.tolist()), tuple(np.asarray(robot.platform_inertia).ravel().tolist()),
+                  tuple(robot.gravity.tolist()))
+        object.__setattr__(robot, "_bias_constants", cached)
+    return cached
+
+
+def bias_forces_one(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """(6,) c(X, t) for ONE state, p (3,), R (3, 3), twist (6,): `bias_forces` (the same
+    virtual-work sum with t' = 0, term by term) on Python floats. bias_forces spends ~0.25 ms
+    on ~100 numpy calls on 6-element arrays for one state; this does the ~700 multiply-adds
+    directly, ~5 times faster (tests/replay/test_dynamics.py checks it against bias_forces)."""
+    legs, m_c, m_p, c1, c2, i_perp, i_axial, m_t, com, inertia, (gx, gy, gz) = _leg_constants(robot)
+    px, py, pz = (float(x) for x in np.ravel(p))
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(x) for x in np.ravel(R))
+    vx, vy, vz, wx, wy, wz = (float(x) for x in np.ravel(twist))
+    d_axial = i_axial - i_perp
+    Q = [0.0] * 6
+    for ax, ay, az, bx, by, bz, ux, uy, uz in legs:
+        rx = r00 * bx + r01 * by + r02 * bz
+        ry = r10 * bx + r11 * by + r12 * bz
+        rz = r20 * bx + r21 * by + r22 * bz
+        lx, ly, lz = px + rx - ax, py + ry - ay, pz + rz - az
+        q = math.sqrt(lx * lx + ly * ly + lz * lz)
+        nx, ny, nz = lx / q, ly / q, lz / q
+        # velocity of the S-joint centre, leg rate, n'
+        sx, sy, sz = vx + wy * rz - wz * ry, vy + wz * rx - wx * rz, vz + wx * ry - wy * rx
+        qd = nx * sx + ny * sy + nz * sz
+        ndx, ndy, ndz = (sx - qd * nx) / q, (sy - qd * ny) / q, (sz - qd * nz) / q
+        # acceleration of the S-joint centre with t' = 0: w x (w x r)
+        tx, ty, tz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
+        cx, cy, cz = wy * tz - wz * ty, wz * tx - wx * tz, wx * ty - wy * tx
+        qdd = nx * cx + ny * cy + nz * cz + q * (ndx * ndx + ndy * ndy + ndz * ndz)
+        nddx = (cx - qdd * nx - 2 * qd * ndx) / q
+        nddy = (cy - qdd * ny - 2 * qd * ndy) / q
+        nddz = (cz - qdd * nz - 2 * qd * ndz) / q
+        # the U-joint's spin about the leg axis (leg_motion)
+        c = ux * nx + uy * ny + uz * nz
+        k = c / (1 - c * c)
+        mx, my, mz = ny * ndz - nz * ndy, nz * ndx - nx * ndz, nx * ndy - ny * ndx
+        mdx, mdy, mdz = ny * nddz - nz * nddy, nz * nddx - nx * nddz, nx * nddy - ny * nddx
+        e, ed = ux * mx + uy * my + uz * mz, ux * mdx + uy * mdy + uz * mdz
+        kd = (1 + c * c) / (1 - c * c) ** 2 * (ux * ndx + uy * ndy + uz * ndz)
+        ke = k * e
+        ox, oy, oz = mx + ke * nx, my + ke * ny, mz + ke * nz
+        s = kd * e + k * ed
+        odx, ody, odz = mdx + s * nx + ke * ndx, mdy + s * ny + ke * ndy, mdz + s * nz + ke * ndz
+        # Newton-Euler inertial forces (mass (a - g), I w' + w x I w) of cylinder and piston
+        fcx, fcy, fcz = m_c * (c1 * nddx - gx), m_c * (c1 * nddy - gy), m_c * (c1 * nddz - gz)
+        fpx, fpy, fpz = (m_p * (cx - c2 * nddx - gx), m_p * (cy - c2 * nddy - gy), m_p * (cz - c2 * nddz - gz))
+        h = d_axial * (nx * odx + ny * ody + nz * odz)
+        Iax, Iay, Iaz = i_perp * odx + h * nx, i_perp * ody + h * ny, i_perp * odz + h * nz
+        h = d_axial * (nx * ox + ny * oy + nz * oz)
+        Iox, Ioy, Ioz = i_perp * ox + h * nx, i_perp * oy + h * ny, i_perp * oz + h * nz
+        Tx, Ty, Tz = Iax + oy * Ioz - oz * Ioy, Iay + oz * Iox - ox * Ioz, Iaz + ox * Ioy - oy * Iox
+        h = k * (nx * Tx + ny * Ty + nz * Tz)
+        Tx, Ty, Tz = Tx + h * ux, Ty + h * uy, Tz + h * uz
+        # mapped to a force at the S-joint centre (the transposed velocity maps)
+        hc = nx * fcx + ny * fcy + nz * fcz
+        hp = nx * fpx + ny * fpy + nz * fpz
+        a, b = c1 / q, c2 / q
+        fx = a * (fcx - hc * nx) + fpx - b * (fpx - hp * nx) + (Ty * nz - Tz * ny) / q
+        fy = a * (fcy - hc * ny) + fpy - b * (fpy - hp * ny) + (Tz * nx - Tx * nz) / q
+        fz = a * (fcz - hc * nz) + fpz - b * (fpz - hp * nz) + (Tx * ny - Ty * nx) / q
+        Q[0] += fx
+        Q[1] += fy
+        Q[2] += fz
+        Q[3] += ry * fz - rz * fy
+        Q[4] += rz * fx - rx * fz
+        Q[5] += rx * fy - ry * fx
+    # the platform: m (a_com - g) at the COM, and w x (I w)
+    bx, by, bz = com
+    rcx = r00 * bx + r01 * by + r02 * bz
+    rcy = r10 * bx + r11 * by + r12 * bz
+    rcz = r20 * bx + r21 * by + r22 * bz
+    tx, ty, tz = wy * rcz - wz * rcy, wz * rcx - wx * rcz, wx * rcy - wy * rcx
+    fx = m_t * (wy * tz - wz * ty - gx)
+    fy = m_t * (wz * tx - wx * tz - gy)
+    fz = m_t * (wx * ty - wy * tx - gz)
+    # I w in base axes: R I R^T w
+    i00, i01, i02, i10, i11, i12, i20, i21, i22 = inertia
+    bwx = r00 * wx + r10 * wy + r20 * wz
+    bwy = r01 * wx + r11 * wy + r21 * wz
+    bwz = r02 * wx + r12 * wy + r22 * wz
+    jx, jy, jz = i00 * bwx + i01 * bwy + i02 * bwz, i10 * bwx + i11 * bwy + i12 * bwz, i20 * bwx + i21 * bwy + i22 * bwz
+    Iwx = r00 * jx + r01 * jy + r02 * jz
+    Iwy = r10 * jx + r11 * jy + r12 * jz
+    Iwz = r20 * jx + r21 * jy + r22 * jz
+    Q[0] += fx
+    Q[1] += fy
+    Q[2] += fz
+    Q[3] += rcy * fz - rcz * fy + wy * Iwz - wz * Iwy
+    Q[4] += rcz * fx - rcx * fz + wz * Iwx - wx * Iwz
+    Q[5] += rcx * fy - rcy * fx + wx * Iwy - wy * Iwx
+    return np.array(Q)
+
+
+def mass_matrix_one(robot: Robot, p: np.ndarray, R: np.ndarray, jtj_weight: float = 0.0) -> list[list[float]]:
+    """M(X) + jtj_weight J^T J (6 x 6, nested lists; J the inverse Jacobian, eq. 4) for ONE
+    state, p (3,), R (3, 3): `mass_matrix` on floats (jtj_weight = 0), or, for the closed
+    loop's implicit step, M + dt (D + dt P) J^T J at no extra cost (below: J's rows are s_n).
+
+    With the leg's effective mass at its S-joint in mass_matrix's form,
+    A = m_c (c1/q)^2 P + m_p (I - (2 c2/q - (c2/q)^2) P) + G^T I_leg G, P = I - n n^T and
+    G = (I + k n u1^T)[n]x / q, the products simplify ([n]x n = 0, [n]x^T [n]x = P) to
+    G^T I_leg G = (I_perp P + I_axial k^2 t t^T) / q^2 with t = u1 x n, so
+    A = a0 I - alpha n n^T + beta t t^T, and S^T A S (S = [I, -[r]x]) is
+    a0 S^T S - alpha s_n s_n^T + beta s_t s_t^T with s_v = [v, r x v]: three rank-one
+    and one fixed-form update per leg instead of 3 x 3 and 6 x 6 matrix products
+    (tests/replay/test_dynamics.py checks it against mass_matrix)."""
+    legs, m_c, m_p, c1, c2, i_perp, i_axial, m_t, com, inertia, _ = _leg_constants(robot)
+    px, py, pz = (float(x) for x in np.ravel(p))
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(x) for x in np.ravel(R))
+    U = [0.0] * 21  # the upper triangle, row by row
+    for ax, ay, az, bx, by, bz, ux, uy, uz in legs:
+        rx = r00 * bx + r01 * by + r02 * bz
+        ry = r10 * bx + r11 * by + r12 * bz
+        rz = r20 * bx + r21 * by + r22 * bz
+        lx, ly, lz = px + rx - ax, py + ry - ay, pz + rz - az
+        q = math.sqrt(lx * lx + ly * ly + lz * lz)
+        nx, ny, nz = lx / q, ly / q, lz / q
+        c = ux * nx + uy * ny + uz * nz
+        k = c / (1 - c * c)
+        tx, ty, tz = uy * nz - uz * ny, uz * nx - ux * nz, ux * ny - uy * nx
+        a, b = c1 / q, c2 / q
+        alpha = m_c * a * a - m_p * (2 * b - b * b) + i_perp / (q * q)
+        _add_leg(U, m_p + alpha, jtj_weight - alpha, i_axial * k * k / (q * q), (rx, ry, rz), (nx, ny, nz),
+                 (tx, ty, tz))
+    # the platform: m S_c^T S_c (S_c = [I, -[rc]x]) + the rotated inertia R I R^T
+    bx, by, bz = com
+    rc = (r00 * bx + r01 * by + r02 * bz, r10 * bx + r11 * by + r12 * bz, r20 * bx + r21 * by + r22 * bz)
+    _add_leg(U, m_t, 0.0, 0.0, rc, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    Rm = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
+    In = (inertia[0:3], inertia[3:6], inertia[6:9])
+    RI = [[Rm[i][0] * In[0][j] + Rm[i][1] * In[1][j] + Rm[i][2] * In[2][j] for j in range(3)] for i in range(3)]
+    for i, j, u in _ROT_BLOCK:
+        U[u] += RI[i][0] * Rm[j][0] + RI[i][1] * Rm[j][1] + RI[i][2] * Rm[j][2]
+    M = [[0.0] * 6 for _ in range(6)]
+    for u, (i, j) in enumerate(_UPPER):
+        M[i][j] = M[j][i] = U[u]
+    return M
+
+
+#: (i, j) of the upper triangle of a 6 x 6 matrix, row by row; the rotational block's entries.
+_UPPER = tuple((i, j) for i in range(6) for j in range(i, 6))
+_ROT_BLOCK = tuple((i - 3, j - 3, u) for u, (i, j) in enumerate(_UPPER) if i >= 3)
+
+
+def _add_leg(U: list[float], a0: float, gn: float, gt: float, r: tuple, n: tuple, t: tuple) -> None:
+    """U (upper triangle) += a0 S^T S + gn s_n s_n^T + gt s_t s_t^T, S = [I, -[r]x], s_v = [v, r x v]."""
+    rx, ry, rz = r
+    nx, ny, nz = n
+    tx, ty, tz = t
+    sn = (nx, ny, nz, ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx)
+    st = (tx, ty, tz, ry * tz - rz * ty, rz * tx - rx * tz, rx * ty - ry * tx)
+    # a0 S^T S = a0 [[I, -[r]x], [[r]x, |r|^2 I - r r^T]], upper triangle
+    rr = rx * rx + ry * ry + rz * rz
+    base = (1.0, 0.0, 0.0, 0.0, rz, -ry,
+            1.0, 0.0, -rz, 0.0, rx,
+            1.0, ry, -rx, 0.0,
+            rr - rx * rx, -rx * ry, -rx * rz,
+            rr - ry * ry, -ry * rz,
+            rr - rz * rz)
+    for u, (i, j) in enumerate(_UPPER):
+        U[u] += a0 * base[u] + gn * sn[i] * sn[j] + gt * st[i] * st[j]

@@ -17,7 +17,9 @@ Evaluation never walks the universe. Between two neighbouring peaks (a "zone") o
 terms are non-zero and the aggregated set is piecewise linear with breakpoints at the
 zone ends, the two activation-level points (sampled) and the crossing of the two terms;
 the sampled-and-interpolated set differs from the exact one only on the grid cell that
-holds that crossing. So each zone integrates in closed form over at most six points:
+holds that crossing. So each zone integrates in closed form over at most six points (a
+zone where only one term is active is a clipped triangle whose kink is a sampled level
+point, so its area and moment are those of the exact set, written out directly):
 `evaluate` does it in plain Python floats (one sample per control step), `evaluate_batch`
 in numpy over N samples.
 """
@@ -199,10 +201,21 @@ def evaluate(system: FuzzySystem, error: float, rate: float) -> float:
     area = moment = 0.0
     for k in range(T - 1):
         ca, cb = cuts[k], cuts[k + 1]
-        if ca > 0.0 or cb > 0.0:
-            a, m = _zone_moments(grid, gpeaks[k], gpeaks[k + 1], ca, cb)
-            area += a
-            moment += m
+        if ca > 0.0:
+            xa, xb = gpeaks[k], gpeaks[k + 1]
+            if cb > 0.0:
+                a, m = _zone_moments(grid, xa, xb, ca, cb)
+                area += a
+                moment += m
+            else:  # only the left term: a clipped triangle, its kink at a sampled level point
+                x = xb - ca * (xb - xa)
+                area += ca * (x - xa) + 0.5 * ca * (xb - x)
+                moment += 0.5 * ca * (x * x - xa * xa) + ca * (xb - x) * (xb + 2.0 * x) / 6.0
+        elif cb > 0.0:  # only the right term
+            xa, xb = gpeaks[k], gpeaks[k + 1]
+            x = xa + cb * (xb - xa)
+            area += 0.5 * cb * (x - xa) + cb * (xb - x)
+            moment += cb * (x - xa) * (2.0 * x + xa) / 6.0 + 0.5 * cb * (xb * xb - x * x)
     return moment / area
 
 

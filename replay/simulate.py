@@ -15,17 +15,21 @@ the integral term): with A = M^-1 J^T,
 then p += dt v, R = exp(dt w) R (semi-implicit Euler). It is stable for any dt the rest
 of the loop allows and first-order accurate. The PID is evaluated at the end of the step
 against the reference for the end of the step (no one-step lag). M and c are the robot
-model's own (replay.dynamics.mass_matrix, bias_forces); they change slowly with the pose
-and cost about 0.3 ms per evaluation from Python, so they (and the implicit matrix W) are
-refreshed every `dynamics_update_steps` steps; J, the PID forces and the contact are
-evaluated every step. The step, 2 ms, is the largest whose force trace stays within 1 % of
-the reference force of explicit RK4 at 0.25 ms on the 10 N and the 5 N scenarios; the
-measurements behind that choice are in data/control.toml ([simulation]) and the test in
-tests/replay/test_simulate.py. Explicit stepping diverges at 2 ms, RK4 at 3 ms.
+model's own (replay.dynamics); they change slowly with the pose, so they (and the implicit
+matrix W) are refreshed every `dynamics_update_steps` steps; J, the PID forces and the
+contact are evaluated every step. The step, 2 ms, is the largest whose force trace stays
+within 1 % of the reference force of explicit RK4 at 0.25 ms on the 10 N and the 5 N
+scenarios; the measurements behind that choice are in data/control.toml ([simulation]) and
+the test in tests/replay/test_simulate.py. Explicit stepping diverges at 2 ms, RK4 at 3 ms.
 
-Everything is vectorised over B independent runs sharing the robot, the controller,
-the time step and the duration (variants of one scenario run together for the price of
-about one); with one run the fuzzy block takes its scalar path.
+Two implementations of that step. The default steps each run on Python floats
+(replay.loop.run_one: ~400 multiply-adds a step, M + dt (D + dt P) J^T J and c refreshed with
+replay.dynamics' one-state functions), because with one run the cost of numpy is its ~50
+calls on 6-element arrays per step, not arithmetic. `batched=True` runs `_run` below, the
+same step vectorised over B runs in numpy (one call per operation for all runs); it is
+kept as the independent check of the float path (the test compares them) and carries the
+"rk4" and "explicit" integrators. Runs given together (variants of one scenario) share the
+robot, the controller, the time step and the duration.
 
 Safety layer (results say when it acted):
 - contact force: from first contact the surface height is known and its stiffness is
@@ -44,19 +48,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .control import ControlSettings, ForceLoop
-from .dynamics import bias_forces, inverse_dynamics, mass_matrix
+from .dynamics import bias_forces, inverse_dynamics
 from .errors import InputError
 from .kinematics import matrix_to_pose, pose_rates_to_twist, pose_to_matrix, skew
 from .limits import require_within_limits
+from .loop import MAX_SPEED, SimulationDiverged, implicit_matrix, reference_leg_terms, run_one
 from .robot import Robot
 from .scenario import Scenario, contact_metrics, force_metrics, short_closings
 
-#: A platform speed (m/s or rad/s) beyond this means the integration blew up.
-MAX_SPEED = 100.0
-
-
-class SimulationDiverged(RuntimeError):
-    """The closed loop's state blew up (the step is too large for the integrator)."""
+__all__ = ["MAX_SPEED", "Reference", "RunResult", "SimulationDiverged", "motion_reference", "simulate",
+           "trajectory_reference"]
 
 
 @dataclass(frozen=True)
@@ -195,15 +196,17 @@ def _check(robot: Robot, settings: ControlSettings, scenarios: list[Scenario]) -
 
 def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list[Scenario],
              references: Reference | list[Reference] | None = None, dt: float | None = None,
-             dynamics_update_steps: int | None = None, integrator: str = "semi-implicit") -> list[RunResult]:
-    """Run B scenarios (same duration and step) in one vectorised closed loop.
+             dynamics_update_steps: int | None = None, integrator: str = "semi-implicit",
+             batched: bool = False) -> list[RunResult]:
+    """Run B scenarios (same duration and step) in the closed loop.
 
     references: one per scenario (default: each scenario's own motion); dt: the step (default
     the scenario's, else the controller file's); integrator: "semi-implicit" (the fast
     step, module docstring) or "rk4" (explicit RK4 with M and c at every stage: the
     fine-step reference) or "explicit" (the same step without the implicit terms, to show
-    why they are there). Returns one RunResult per scenario; raises SimulationDiverged if
-    the state blows up.
+    why they are there); batched: the semi-implicit step vectorised over the runs in numpy
+    instead of each run on floats (replay.loop; the same step, kept as its check). Returns
+    one RunResult per scenario; raises SimulationDiverged if the state blows up.
     """
     if isinstance(scenarios, Scenario):
         scenarios = [scenarios]
@@ -221,7 +224,12 @@ def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list
     wall0 = _time.perf_counter()
     time = references[0].time
     batch = _batch(scenarios, time)
-    if integrator == "semi-implicit":
+    if integrator == "semi-implicit" and not batched:
+        runs = [run_one(robot, settings, bool(batch.fuzzy[b]), float(batch.side[b]), float(batch.surface_z[b]),
+                        float(batch.stiffness[b]), batch.point[b], batch.force_ref[b], references[b].pose,
+                        references[b].twist, dt, dynamics_update_steps) for b in range(len(references))]
+        rec = {k: np.stack([r[k] for r in runs]) for k in runs[0]}
+    elif integrator == "semi-implicit":
         rec = _run(robot, settings, batch, references, dt, dynamics_update_steps, rk4=False)
     elif integrator == "rk4":
         rec = _run(robot, settings, batch, references, dt, 1, rk4=True)
@@ -230,6 +238,8 @@ def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list
     else:
         raise ValueError(f"unknown integrator {integrator!r}")
     wall = _time.perf_counter() - wall0
+    pose_mod = np.stack([r.pose for r in references])
+    pose_mod[:, :, 2] += batch.side[:, None] * rec["offset"]  # the filter shifts z along the normal
     out = []
     for b, s in enumerate(scenarios):
         m = force_metrics(time, rec["force"][b], batch.force_ref[b], s.transient, s.final_window)
@@ -253,7 +263,7 @@ def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list
         })
         out.append(RunResult(
             scenario=s.name, time=time, pose=matrix_to_pose(rec["p"][b], rec["R"][b]),
-            pose_ref=references[b].pose, pose_mod=rec["pose_mod"][b], leg_lengths=lengths,
+            pose_ref=references[b].pose, pose_mod=pose_mod[b], leg_lengths=lengths,
             leg_forces=rec["forces"][b], force=rec["force"][b], force_ref=batch.force_ref[b],
             gain=rec["gain"][b], offset=rec["offset"][b],
             force_limited=m["force_limited"], stroke_limited=m["stroke_limited"],
@@ -284,13 +294,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     # with the rows of Q = [|v0|^2, v0_z, 1, v0.pv0, pv0_z].
     ref_pose = np.stack([r.pose for r in references])  # (B, S, 6)
     ref_twist = np.stack([r.twist for r in references])
-    p_ref, R_ref = pose_to_matrix(ref_pose.reshape(-1, 6))
-    r_ref = b_pts @ np.swapaxes(R_ref, 1, 2)  # (B*S, 6, 3)
-    v0 = (p_ref[:, None, :] + r_ref - a_pts).reshape(B, S, 6, 3)
-    tw = ref_twist.reshape(-1, 6)
-    pv0 = (tw[:, None, :3] + np.cross(tw[:, None, 3:], r_ref)).reshape(B, S, 6, 3)
-    Q = np.stack([np.sum(v0 * v0, axis=-1), v0[..., 2], np.ones((B, S, 6)), np.sum(v0 * pv0, axis=-1),
-                  pv0[..., 2]], axis=2).transpose(1, 0, 2, 3).copy()  # (S, B, 5, 6)
+    Q = np.stack([reference_leg_terms(robot, r.pose, r.twist) for r in references], axis=1)  # (S, B, 5, 6)
     zeta_ref = (side[:, None] * ref_pose[:, :, 2]).T.tolist()  # (S, B) reference height along the normal
     dzeta_ref = (side[:, None] * ref_twist[:, :, 2]).T.tolist()
     force_ref = batch.force_ref.T.tolist()
@@ -311,8 +315,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     # Each step's arrays are new objects, so the records keep references and stack at the end.
     rec_p, rec_R, rec_len, rec_pid, rec_F, rec_G, rec_d, rec_held, rec_eng = [], [], [], [], [], [], [], [], []
     stroke_limited = np.zeros((B, S), dtype=bool)
-    eye6 = np.eye(6)
-    K_step = Minv = c = None
+    K_step = c = None
     runs = list(zip(loops, side_l, zs_l, k_l))
     l_prev = np.sqrt(Q[0][:, 0])  # the reference legs at t_0 (no filter offset yet)
     ldot_prev = Q[0][:, 3] / l_prev
@@ -391,9 +394,8 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
             if not (np.all(np.isfinite(V)) and np.abs(V).max() < MAX_SPEED):
                 raise SimulationDiverged(f"the closed loop diverged at t = {n * dt:.4g} s (step {dt:g} s, "
                                          f"{'explicit' if explicit else 'semi-implicit'})")
-            Minv = np.linalg.inv(mass_matrix(robot, p, R))
+            K_step = implicit_matrix(robot, p, R, J, dt, Dg + dt * Pg, explicit)
             c = bias_forces(robot, p, R, V)
-            K_step = Minv if explicit else np.linalg.inv(eye6 + dt * (Minv @ JT @ ((Dg + dt * Pg) * J))) @ Minv
         err = l_ref - length
         if explicit:
             f = Pg * (l_prev - length) + Dg * (ldot_prev - ldot) + Ig * sigma
@@ -418,9 +420,6 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
            "forces": Pg * (l_at - lengths) + Dg * (ldot_ref_at - ldot_at) + Ig * sigma_at, "force": np.array(rec_F).T, "gain": np.array(rec_G).T,
            "offset": np.array(rec_d).T, "force_limited": np.array(rec_held).T, "stroke_limited": stroke_limited,
            "engaged": np.array(rec_eng).T}
-    pose_mod = ref_pose.copy()
-    pose_mod[:, :, 2] += side[:, None] * rec["offset"]
-    rec["pose_mod"] = pose_mod
     return rec
 
 

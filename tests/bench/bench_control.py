@@ -94,26 +94,33 @@ def bench(repeats: int) -> list[Row]:
     scenario = load_scenario(DATA_DIR / "scenarios" / "fuzzy-10N.toml")
     peer_scenario = dataclasses.replace(scenario, duration=1.0, final_window=0.1)  # MuJoCo: 1 s of it
 
-    rows.append(_interleaved_row(
-        f"closed loop, fuzzy 10 N scenario ({scenario.duration:g} s, step {settings.time_step * 1e3:g} ms)",
-        lambda: simulate(robot, settings, scenario), scenario.duration,
-        lambda: mujoco_closed_loop(robot, settings, peer_scenario, dt=5e-4), peer_scenario.duration,
-        "MuJoCo 0.5 ms, PID in Python", "sim s / wall s", repeats,
-        note="real-time factor; target >= 20. Peer: A's closed-chain MuJoCo model, RK4, same controller"))
-
-    # The same run timed by this process's CPU time: what the figure above is when the shared
-    # machine's other work does not take the core away (wall time counts that too).
-    cpu = []
+    # Ours and the peer in alternation, each timed by the wall clock and by this process's CPU
+    # time (what the figure is when the shared machine's other work does not take the core away;
+    # wall time counts that too).
+    loop_ours = lambda: simulate(robot, settings, scenario)  # noqa: E731
+    loop_peer = lambda: mujoco_closed_loop(robot, settings, peer_scenario, dt=5e-4)  # noqa: E731
+    loop_ours(), loop_peer()  # warm-up
+    wall = {"ours": [], "peer": []}
+    cpu = {"ours": [], "peer": []}
     for _ in range(repeats):
-        c0 = time.process_time()
-        simulate(robot, settings, scenario)
-        cpu.append(scenario.duration / (time.process_time() - c0))
-    rows.append(Row("closed loop, fuzzy 10 N scenario, by CPU time", statistics.median(cpu), "sim s / CPU s",
-                    spread=(min(cpu), max(cpu)), note=f"load average {os.getloadavg()[0]:.1f} at the end"))
+        for who, fn, seconds in (("ours", loop_ours, scenario.duration), ("peer", loop_peer, peer_scenario.duration)):
+            c0, w0 = time.process_time(), time.perf_counter()
+            fn()
+            cpu[who].append(seconds / (time.process_time() - c0))
+            wall[who].append(seconds / (time.perf_counter() - w0))
+    task = f"closed loop, fuzzy 10 N scenario ({scenario.duration:g} s, step {settings.time_step * 1e3:g} ms)"
+    peer_name = "MuJoCo 0.5 ms, PID in Python"
+    rows.append(Row(task, statistics.median(wall["ours"]), "sim s / wall s", statistics.median(wall["peer"]),
+                    peer_name, True, (min(wall["ours"]), max(wall["ours"])),
+                    "real-time factor; target >= 20. Peer: A's closed-chain MuJoCo model, RK4, same controller"))
+    rows.append(Row("closed loop, fuzzy 10 N scenario, by CPU time", statistics.median(cpu["ours"]), "sim s / CPU s",
+                    statistics.median(cpu["peer"]), peer_name, True, (min(cpu["ours"]), max(cpu["ours"])),
+                    f"load average {os.getloadavg()[0]:.1f} at the end"))
 
     variants = [scenario, scenario.with_surface(stiffness=700.0), scenario.with_surface(stiffness=1300.0),
                 scenario.with_surface(z=0.1014), scenario.with_surface(z=0.1026)]
-    rows.append(rate_row("closed loop, 5 runs batched (per run)", lambda: simulate(robot, settings, variants),
+    rows.append(rate_row("closed loop, 5 runs in one call (per run)", lambda: simulate(robot, settings, variants),
                          scenario.duration * len(variants), "sim s / wall s", repeats,
-                         note="the +-30 % k_ez / z_e variants in one vectorised loop"))
+                         peer_fn=lambda: simulate(robot, settings, variants, batched=True),
+                         peer_name="the same step vectorised", note="the +-30 % k_ez / z_e variants"))
     return rows

@@ -63,6 +63,21 @@ def test_impedance_filter_is_exact_for_a_step(dt):
     np.testing.assert_allclose(steady, [F0 / params.stiffness, 0.0], atol=1e-12)
 
 
+def test_impedance_discretisation_is_the_matrix_exponential():
+    # scipy.linalg.expm of the augmented system matrix, the textbook zero-order hold.
+    from scipy.linalg import expm
+
+    for params in (ImpedanceParams(1.0, 50.0, 600.0), ImpedanceParams(0.2, 3.0, 5000.0), ImpedanceParams(2.0, 0.0, 10.0)):
+        for dt in (1e-4, 2e-3, 0.05):
+            aug = np.zeros((3, 3))
+            aug[:2, :2] = [[0.0, 1.0], [-params.stiffness / params.mass, -params.damping / params.mass]]
+            aug[1, 2] = 1.0 / params.mass
+            E = expm(aug * dt)
+            Phi, Gam = impedance_discretisation(params, dt)
+            np.testing.assert_allclose(Phi, E[:2, :2], rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(Gam, E[:2, 2], rtol=1e-12, atol=1e-16)
+
+
 def test_rate_filter_tracks_a_ramp():
     dt, tau, slope = 2e-3, 5e-3, 40.0
     rate, prev = 0.0, 0.0

@@ -16,7 +16,7 @@ from replay.control import load_control
 from replay.errors import InputError
 from replay.robot import load_robot
 from replay.scenario import ReferenceMotion, load_scenario
-from replay.simulate import SimulationDiverged, simulate, trajectory_reference
+from replay.simulate import SimulationDiverged, motion_reference, simulate, trajectory_reference
 
 
 @pytest.fixture(scope="module")
@@ -167,6 +167,34 @@ def test_the_closed_loop_matches_mujoco_as_the_plant(robot, settings, data_dir, 
     np.testing.assert_allclose(tilt_ours, tilt_peer, atol=0.1 * max(np.abs(tilt_peer).max(), 1e-3))
     if any(point):
         assert np.abs(tilt_peer).max() > 0.02  # the moment does tilt it (degrees)
+
+
+def test_the_step_on_floats_is_the_vectorised_step(robot, settings, data_dir):
+    # The default path steps each run on Python floats (replay.loop); batched=True runs the same
+    # step vectorised in numpy. Same equations, so the same run to rounding, here with every
+    # branch: an off-centre contact point (moments, tilt), the force guard holding, strokes
+    # clamped, and a jaw trajectory opening and closing.
+    tilted = dataclasses.replace(scenario(data_dir, "fuzzy-10N"), duration=1.5, final_window=0.1,
+                                 contact_point=np.array([0.03, -0.02, 0.01])).with_surface()
+    guarded = dataclasses.replace(scenario(data_dir, "impedance-10N").with_surface(stiffness=3000.0), duration=1.5,
+                                  reference=ReferenceMotion(0.100, 0.135, 0.5), final_window=0.5)
+    clamped = dataclasses.replace(scenario(data_dir, "impedance-10N").with_surface(z=0.2), duration=1.5,
+                                  reference=ReferenceMotion(0.100, 0.150, 0.5), final_window=0.5)
+    t = np.arange(0, 1.5 + 1e-9, 0.01)
+    jaw = trajectory_reference(robot, t, chewing_pose(t), settings.time_step)
+    chew = dataclasses.replace(scenario(data_dir, "fuzzy-5N-sine"), duration=jaw.time[-1], transient=0.0,
+                               final_window=0.2, surface_side=1).with_surface(z=robot.home_position[2])
+    cases = [tilted, guarded, clamped, chew]
+    refs = [motion_reference(robot, s, settings.time_step) for s in cases[:3]] + [jaw]
+    fast = [simulate(robot, settings, s, references=r)[0] for s, r in zip(cases, refs)]
+    batch = simulate(robot, settings, cases, references=refs, batched=True)
+    assert fast[1].force_limited and fast[2].stroke_limited and np.abs(fast[0].pose[:, 3:5]).max() > 1e-4
+    assert fast[3].metrics["contact_count"] >= 1
+    for a, b in zip(fast, batch):
+        assert np.abs(a.force - b.force).max() < 1e-9
+        assert np.abs(a.pose - b.pose).max() < 1e-12 and np.abs(a.leg_forces - b.leg_forces).max() < 1e-9
+        assert (a.force_limited_steps == b.force_limited_steps).all() and (a.engaged == b.engaged).all()
+        assert (a.stroke_limited_steps == b.stroke_limited_steps).all()
 
 
 def test_an_explicit_step_is_unstable_at_the_chosen_step(robot, settings, data_dir):
