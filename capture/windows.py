@@ -97,8 +97,9 @@ def _measure(crops: np.ndarray, config: DetectConfig, points: np.ndarray, radius
     columns by matrix products; the moments of a window holding one blob are that blob's.
     Contrast: the per-window method takes the peak over the darkest pixel within the
     blob's box and margin; off the window's edge that ring holds pixels at or below the
-    threshold, so a peak at least `min_contrast` above the threshold passes for certain,
-    and a fainter blob is left to the per-window method (MIXED).
+    threshold, so a peak at least `min_contrast` above the threshold passes for certain
+    (its contrast is reported as that lower bound), and only a fainter blob's darkest
+    pixel is looked for.
     """
     n, size = crops.shape[:2]
     flat = crops.reshape(n * size, size)
@@ -141,16 +142,21 @@ def _measure(crops: np.ndarray, config: DetectConfig, points: np.ndarray, radius
     box_area = box[:, 0] * box[:, 1]
     centre = first + box / 2                                                          # (P, 2): y, x
     near = ((centre[:, ::-1] - points[idx]) ** 2).sum(axis=1) <= radius[idx] ** 2
-    clean = ((area >= CLEAN_FILL * box_area) & (elongation <= CLEAN_ELONGATION)
-             & (peak - level[idx] >= config.min_contrast))
+    contrast = peak - level[idx]
+    margin = config.roi_margin_px
+    for k in np.flatnonzero(contrast < config.min_contrast).tolist():
+        # a faint blob: its contrast from the darkest pixel within its box and margin, as
+        # the per-window method takes it
+        (y0, x0), (y1, x1) = np.maximum(first[k] - margin, 0), np.minimum(last[k] + margin, size)
+        contrast[k] = peak[k] - float(crops[idx[k], y0:y1, x0:x1].min())
+    clean = (area >= CLEAN_FILL * box_area) & (elongation <= CLEAN_ELONGATION)
     accepted = (clean & (box_area >= config.min_area_px) & (area >= config.min_area_px)
-                & (area <= config.max_area_px) & near)
+                & (area <= config.max_area_px) & (contrast >= config.min_contrast) & near)
     status[idx[clean]] = NONE
     status[idx[accepted]] = BLOB
     found = idx[accepted]
     rows[found, :2] = mean[accepted, ::-1] + size // 2 + origin[found]
-    # the contrast reported is its lower bound, peak over threshold (see above)
-    rows[found, 2], rows[found, 3], rows[found, 4] = area[accepted], peak[accepted], (peak - level[idx])[accepted]
+    rows[found, 2], rows[found, 3], rows[found, 4] = area[accepted], peak[accepted], contrast[accepted]
     return status, rows
 
 
