@@ -136,7 +136,7 @@ def run_one(robot: Robot, settings: ControlSettings, fuzzy: bool, side: float, s
     sigma = ((inverse_dynamics(robot, p0, R0, np.zeros(6), np.zeros(6))[0] / Ig) if Ig > 0 else np.zeros(6)).tolist()
     refs = [(math.sqrt(q0), q3 / math.sqrt(q0)) for q0, q3 in zip(Q_rows[0][0:6], Q_rows[0][18:24])]  # (l_r, l_r')
     d_now = dd_now = 0.0
-    K = c = None
+    K = None  # the implicit matrix; c0..c5 the bias forces (refreshed on the first step)
 
     # Records, flat (one float list per quantity: cheap to append, cheap to turn into arrays).
     rec_p, rec_R, rec_len, rec_rate, rec_sigma = [], [], [], [], []

@@ -41,7 +41,6 @@ Safety layer (results say when it acted):
 
 from __future__ import annotations
 
-import math
 import time as _time
 from dataclasses import dataclass, field
 
@@ -52,7 +51,7 @@ from .dynamics import bias_forces, inverse_dynamics
 from .errors import InputError
 from .kinematics import matrix_to_pose, pose_rates_to_twist, pose_to_matrix, skew
 from .limits import require_within_limits
-from .loop import MAX_SPEED, SimulationDiverged, implicit_matrix, reference_leg_terms, run_one
+from .loop import MAX_SPEED, SimulationDiverged, implicit_matrix, reference_leg_terms, rotation_step, run_one
 from .robot import Robot
 from .scenario import Scenario, contact_metrics, force_metrics, short_closings
 
@@ -424,19 +423,8 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
 
 
 def _rotate(theta: np.ndarray) -> np.ndarray:
-    """(B, 3) rotation vectors -> (B, 3, 3) matrices (Rodrigues), in floats: B is small."""
-    out = np.empty((len(theta), 3, 3))
-    for b, (x, y, z) in enumerate(theta.tolist()):
-        angle2 = x * x + y * y + z * z
-        if angle2 < 1e-12:  # series of sin(a)/a and (1 - cos a)/a^2, exact to rounding here
-            ka, kb = 1.0 - angle2 / 6.0, 0.5 - angle2 / 24.0
-        else:
-            angle = math.sqrt(angle2)
-            ka, kb = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle2
-        out[b] = ((1.0 - kb * (y * y + z * z), kb * x * y - ka * z, kb * x * z + ka * y),
-                  (kb * x * y + ka * z, 1.0 - kb * (x * x + z * z), kb * y * z - ka * x),
-                  (kb * x * z - ka * y, kb * y * z + ka * x, 1.0 - kb * (x * x + y * y)))
-    return out
+    """(B, 3) rotation vectors -> (B, 3, 3) matrices (Rodrigues, replay.loop.rotation_step)."""
+    return np.array([rotation_step(x, y, z) for x, y, z in theta.tolist()]).reshape(-1, 3, 3)
 
 
 def _rk4_step(robot, batch, p, R, V, sigma, start, end, dt, Pg, Ig, Dg):
