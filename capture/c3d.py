@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import os
 import tempfile
-import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
+from .tomlfile import read_toml
 from .trajectories import MarkerTrajectories
 
 #: Length units a C3D POINT:UNITS may name, in metres.
@@ -102,12 +102,7 @@ def read_c3d(path: str | os.PathLike, mapping: Mapping[str, str] | str | os.Path
 def load_label_mapping(path: str | os.PathLike) -> dict[str, str]:
     """Our marker name -> the C3D file's label, from the [labels] table of a TOML file."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    doc = read_toml(path, "label mapping TOML file")
     labels = doc.get("labels")
     if not isinstance(labels, dict) or not labels:
         raise InputError(f"{path}: no [labels] table (our_name = \"their label\")")

@@ -7,7 +7,6 @@ pixel coordinates follow the Brown-Conrady model with coefficients
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .errors import InputError
+from .tomlfile import read_toml
 
 
 @dataclass
@@ -179,12 +179,7 @@ class Rig:
     def from_toml(cls, path: str | Path, names: Sequence[str] | None = None) -> "Rig":
         """Read a rig; `names` orders (and restricts) the cameras."""
         path = Path(path)
-        try:
-            doc = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{path}: no such file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise InputError(f"{path}: not valid TOML ({exc})") from None
+        doc = read_toml(path, "camera calibration (cameras.toml)")
         cams = doc.get("cameras")
         if not isinstance(cams, dict) or not cams:
             raise InputError(f"{path}: no [cameras.<name>] tables")

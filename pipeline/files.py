@@ -12,6 +12,7 @@ import json
 import os
 import shutil
 import tempfile
+import tomllib
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
@@ -93,6 +94,21 @@ def write_parquet(
     arrow = arrow.cast(pa.schema(fields, metadata=meta))
     with atomic_path(path) as tmp:
         pq.write_table(arrow, tmp)
+
+
+def read_toml(path: str | os.PathLike, what: str = "TOML file") -> dict:
+    """The parsed TOML document, or InputError naming the file and what is wrong."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a {what}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file (expected a {what})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
 
 
 def read_parquet(path: str | os.PathLike, required: Sequence[str] = ()) -> pd.DataFrame:

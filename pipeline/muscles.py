@@ -19,7 +19,6 @@ change of axes, capture.markerset.jaw_model_to_jawlab.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from capture.markerset import jaw_model_to_jawlab
 from replay.kinematics import leg_lengths
 
 from .errors import InputError
+from .files import read_toml
 
 # The model's landmark files that make up the paper's six muscles (per side).
 PAPER_MUSCLES = {
@@ -126,12 +126,7 @@ def convert_jaw_model(muscle_dir: str | Path) -> str:
 def load_muscles(path: str | Path) -> MuscleSet:
     """Read and validate data/muscles.toml."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    doc = read_toml(path, "muscle attachments TOML file")
     if doc.get("units") != "mm" or doc.get("frame") != "jaw-model":
         raise InputError(f"{path}: attachments must be given in mm in the jaw-model frame")
     parts = doc.get("part") or []

@@ -4,11 +4,11 @@ value is one clear error naming the file and the key."""
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError
+from .files import read_toml
 from .paths import DATA_DIR
 
 DEFAULT_PATH = DATA_DIR / "processing.toml"
@@ -52,13 +52,7 @@ def _get(doc: dict, path: Path, section: str, key: str, kind, default):
 def load_processing_config(path: str | Path | None = None) -> ProcessingConfig:
     """Read data/processing.toml (or `path`); missing keys take the defaults above."""
     path = Path(path) if path is not None else DEFAULT_PATH
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
-    return config_from_doc(doc, path)
+    return config_from_doc(read_toml(path, "processing TOML file"), path)
 
 
 def with_overrides(config: ProcessingConfig, doc: dict | None, source: str | Path) -> ProcessingConfig:

@@ -137,7 +137,7 @@ def robot_report(robot: Robot) -> str:
         f"U {np.degrees(robot.base_joint_max_angle):g} deg, S {np.degrees(robot.platform_joint_max_angle):g} deg",
         f"  platform {robot.platform_mass:.3f} kg, COM ({com[0]:.1f}, {com[1]:.1f}, {com[2]:.1f}) mm; "
         f"each leg: cylinder {robot.cylinder_mass:.3f} kg + piston {robot.piston_mass:.3f} kg",
-        f"  static leg forces at home: " + ", ".join(f"{f:.3f}" for f in static) + " N",
+        "  static leg forces at home: " + ", ".join(f"{f:.3f}" for f in static) + " N",
         f"  condition number at home {cond_home:.2f} (rotational columns / {robot.characteristic_length * 1e3:.0f} mm; "
         f"flagged above {robot.max_condition_number:g})",
         "jaw workspace (paper Table III) about the home pose",

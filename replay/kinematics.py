@@ -70,8 +70,7 @@ def rotation_exp(theta: np.ndarray) -> np.ndarray:
 
 def euler_rate_matrix(angles: np.ndarray) -> np.ndarray:
     """(N, 3) extrinsic x-y-z angles -> (N, 3, 3) E with w = E @ [rx', ry', rz'] (base frame)."""
-    a, b = angles[:, 0], angles[:, 1]
-    c = angles[:, 2]
+    b, c = angles[:, 1], angles[:, 2]
     # R = Rz(c) Ry(b) Rx(a): w = c' z + b' Rz(c) y + a' Rz(c) Ry(b) x
     ex = np.stack([np.cos(c) * np.cos(b), np.sin(c) * np.cos(b), -np.sin(b)], -1)
     ey = np.stack([-np.sin(c), np.cos(c), np.zeros_like(c)], -1)

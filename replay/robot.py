@@ -8,12 +8,12 @@ non-physical value raises `replay.errors.InputError` naming the file and the key
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .config import read_toml
 from .errors import InputError
 
 #: The robot shipped with jawlab.
@@ -168,14 +168,7 @@ def load_robot(path: str | Path | None = None) -> Robot:
     that exclude the home pose, joint limits outside (0, 90] degrees, a singular home pose).
     """
     path = Path(path) if path is not None else DEFAULT_ROBOT
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a folder, not a robot TOML file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    doc = read_toml(path, "robot TOML file")
     r = _Reader(path, doc)
 
     name = str(doc.get("name", path.stem))

@@ -24,8 +24,7 @@ import rerun as rr
 from scipy.spatial.transform import Rotation
 
 from .capture import entity
-from .common import (BONE_COLOR, MANDIBLE_COLOR, RAW_ALPHA, SKULL_COLOR, capture_indexes,
-                     log_series_style, rgb)
+from .common import BONE_COLOR, MANDIBLE_COLOR, RAW_ALPHA, SKULL_COLOR, capture_indexes, rgb
 from .meshes import Mesh
 
 TRANSLATION = ("x_mm", "y_mm", "z_mm")

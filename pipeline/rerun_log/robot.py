@@ -160,7 +160,7 @@ def log_robot_run(rec: rr.RecordingStream, run: RobotRun, base_points: np.ndarra
 
 
 def write_replay_recording(path, run: RobotRun, base_points: np.ndarray, platform_points: np.ndarray,
-                           name: str = "") -> "Path":
+                           name: str = ""):
     """replay.rrd for one run, complete or absent (see recording.py)."""
     from pathlib import Path
 
