@@ -1,11 +1,14 @@
 """From a session's videos, its calibrated rig and the marker set to 3D marker trajectories.
 
 One pass over the videos, all cameras in step, one frame of each at a time:
-decode (capture.video, one thread per camera), detect the markers
-(capture.detect) where the tracker can use them (around the predicted markers,
-the whole image now and then and whenever a body is lost), label them
-(capture.track). Only the labelled pixels are kept, (F, C, M, 2), so memory does
-not grow with the frame size and grows with the length only by those few floats.
+decode (capture.video, one thread per camera, one decoder thread each), detect the
+markers where the tracker can use them (in a window about each predicted marker,
+all windows of a frame measured together by capture.windows; the whole image, by
+capture.detect, until the marker set is found, whenever a body is lost and now and
+then), label them (capture.track; `MarkerTracker.update_windows` when each window
+holds one blob at most, the common case). Only the labelled pixels are kept,
+(F, C, M, 2), so memory does not grow with the frame size and grows with the length
+only by those few floats.
 Then one batched triangulation of every marker of every frame (capture.triangulate),
 and a point on its ray for a marker seen by one camera where its rigid body fixes it
 (capture.single_view).

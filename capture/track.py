@@ -21,6 +21,11 @@ the markers are where the marker set says). From then on, every frame:
 6. a body lost for a few frames is found again by fitting its measured shape to
    epipolar candidates.
 
+When the detections are what the windows of `search_plan` hold and each window
+holds one blob at most (the common case), steps 2-3 run on arrays and the frame is
+done there if every marker has two or more views and passes every check
+(`update_windows`, the same result as `update`); anything else takes the steps above.
+
 Frames that arrive before identification succeeds are kept (detections only,
 small) and tracked backwards from the first identified frame.
 

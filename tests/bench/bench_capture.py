@@ -2,7 +2,9 @@
 
 - frames/s per camera of decode + detect + track (capture.reconstruct.track_videos) on a
   rendered 3-camera 1280x720 AV1 session (capture.synth, through `jawlab synth`'s code),
-  beside decode-only of the same files in the same run (target: >= 70 % of decode-only);
+  beside decode-only of the same files in the same run (target: >= 70 % of decode-only),
+  with the reader reconstruct uses (one decoder thread per camera), one file at a time, and
+  side by side with the decoder's own threads; the note gives the CPU time of each;
 - triangulated points/s for 2 and 4 views beside cv2.triangulatePoints for 2 views
   (target: faster for any number of views);
 - peak memory (ru_maxrss of a fresh interpreter) of reconstruct for a video twice as long
@@ -74,28 +76,53 @@ def _per_camera_rows(repeats: int, session) -> list[Row]:
             for _ in read_frames(p):
                 pass
 
+    def decode_threaded_own():
+        # the cameras side by side as reconstruct reads them, but each with the decoder's own
+        # threads (the reader's setting before one decoder thread per camera)
+        import threading
+
+        def work(p):
+            for _ in read_frames(p, threads=None):
+                pass
+        threads = [threading.Thread(target=work, args=(p,)) for p in paths]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+
     def full():
         track_videos(paths, rig, marker_set, config)
 
-    # interleave the three so load from elsewhere on the machine hits them alike
-    times = {"full": [], "threaded": [], "sequential": []}
+    # interleave them so load from elsewhere on the machine hits them alike
+    runs = (("full", full), ("threaded", decode_threaded), ("sequential", decode_sequential),
+            ("own threads", decode_threaded_own))
+    times = {name: [] for name, _ in runs}
+    cpu = {name: [] for name, _ in runs}
     full(), decode_threaded(), decode_sequential()
     for _ in range(repeats):
-        for name, fn in (("full", full), ("threaded", decode_threaded), ("sequential", decode_sequential)):
-            t0 = time.perf_counter()
+        for name, fn in runs:
+            t0, c0 = time.perf_counter(), time.process_time()
             fn()
             times[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
     rate = {k: [count / t for t in v] for k, v in times.items()}
     med = {k: statistics.median(v) for k, v in rate.items()}
+    cpu_ms = {k: 1e3 * statistics.median(v) / count for k, v in cpu.items()}
     spread = (min(rate["full"]), max(rate["full"]))
     note = (f"rendered session (capture.synth), {n_cams} cameras x {n_frames} frames, 1280x720 AV1 100 Hz; "
-            "decode + detect + track, frames/s per camera; target ratio >= 0.7")
+            "decode + detect + track, frames/s per camera; target ratio >= 0.7; CPU per camera-frame "
+            f"{cpu_ms['full']:.3f} ms vs {cpu_ms['threaded']:.3f} ms decode only (CPU ratio "
+            f"{cpu_ms['threaded'] / cpu_ms['full']:.2f})")
     return [
         Row("capture: decode+detect+track vs decode only (same reader)", med["full"], "frames/s",
             med["threaded"], "decode only", True, spread, note),
         Row("capture: decode+detect+track vs sequential decode", med["full"], "frames/s",
             med["sequential"], "read_frames, 1 file at a time", True, spread,
-            "peer: capture.video.read_frames over each file in turn (no threads)"),
+            "peer: capture.video.read_frames over each file in turn (the decoder's own threads)"),
+        Row("capture: decode+detect+track vs decode, decoders' own threads", med["full"], "frames/s",
+            med["own threads"], "3 files side by side", True, spread,
+            "peer: the cameras decoded side by side with the decoder's own threads each (reconstruct uses "
+            f"one per camera: on 2 cores that decodes faster); CPU {cpu_ms['own threads']:.3f} ms per camera-frame"),
     ]
 
 
