@@ -43,7 +43,9 @@ CLEAN_ELONGATION = 2.0
 @dataclass
 class WindowBlobs:
     """What `window_blobs` found: rows (C, K, 5) x, y, area, peak, contrast of each window's
-    one blob (NaN where none); status (C, K) NONE, BLOB or MIXED."""
+    one blob (NaN where none; the contrast is the peak over the threshold when that alone
+    passes `min_contrast`, else over the darkest pixel about the blob); status (C, K) NONE,
+    BLOB or MIXED."""
 
     rows: np.ndarray
     status: np.ndarray
