@@ -216,17 +216,19 @@ def test_rendered_session_with_one_camera_stretches(tmp_path, data_dir):
     assert np.sqrt(np.mean(error[single] ** 2)) <= 0.2e-3 and error[single].max() < 1e-3
     assert np.isnan(traj.positions[truth.visible.sum(axis=1) == 0]).all()
 
-    # the pipeline's workspace (200-sample moving average) against the table of the complete
-    # truth under the same filter: within 0.5 mm and 0.3 deg (issue 5)
-    config = load_processing_config()
-    processed = process_markers(traj, session.marker_set, muscles.load_muscles(data_dir / "muscles.toml"),
-                                config, "one-camera session", getattr(session, "rest_s", None))
-    window = config.window_samples
-    expected = workspace.workspace(filters.moving_average(truth.jaw_pose, window)).to_numpy()
-    got = processed.workspace.to_numpy()
-    assert np.isfinite(processed.pose_raw).all()
-    assert np.abs(got - expected)[:, :3].max() <= 0.5 and np.abs(got - expected)[:, 3:].max() <= 0.3
-    # (without the one-view points those frames would have no pose, and the table would miss)
-    holes = np.where(one.any(axis=1)[:, None], np.nan, truth.jaw_pose)
-    without = workspace.workspace(filters.moving_average(holes, window)).to_numpy()
-    assert np.abs(without - expected)[:, :3].max() > 0.5 or np.abs(without - expected)[:, 3:].max() > 0.3
+    # the pipeline's workspace against the table of the complete truth under the same filter:
+    # within 0.5 mm and 0.3 deg (issue 5), with the paper's 200-sample moving average
+    # (processing.toml) and with the 9 samples the sample sessions use at 100 Hz
+    muscle_set = muscles.load_muscles(data_dir / "muscles.toml")
+    for window in (load_processing_config().window_samples, 9):
+        config = dataclasses.replace(load_processing_config(), window_samples=window)
+        processed = process_markers(traj, session.marker_set, muscle_set, config, "one-camera session",
+                                    session.rest_s)
+        expected = workspace.workspace(filters.moving_average(truth.jaw_pose, window)).to_numpy()
+        got = processed.workspace.to_numpy()
+        assert np.isfinite(processed.pose_raw).all()
+        assert np.abs(got - expected)[:, :3].max() <= 0.5 and np.abs(got - expected)[:, 3:].max() <= 0.3
+        # (without the one-view points those frames would have no pose, and the table would miss)
+        holes = np.where(one.any(axis=1)[:, None], np.nan, truth.jaw_pose)
+        without = workspace.workspace(filters.moving_average(holes, window)).to_numpy()
+        assert np.abs(without - expected)[:, :3].max() > 0.5 or np.abs(without - expected)[:, 3:].max() > 0.3
