@@ -12,13 +12,14 @@ import json
 import os
 import shutil
 import tempfile
-import tomllib
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from capture.tomlfile import read_toml  # noqa: F401  (one implementation; pipeline composes capture)
 
 from .errors import InputError
 
@@ -94,21 +95,6 @@ def write_parquet(
     arrow = arrow.cast(pa.schema(fields, metadata=meta))
     with atomic_path(path) as tmp:
         pq.write_table(arrow, tmp)
-
-
-def read_toml(path: str | os.PathLike, what: str = "TOML file") -> dict:
-    """The parsed TOML document, or InputError naming the file and what is wrong."""
-    path = Path(path)
-    try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a folder, not a {what}") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a text file (expected a {what})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
 
 
 def read_parquet(path: str | os.PathLike, required: Sequence[str] = ()) -> pd.DataFrame:

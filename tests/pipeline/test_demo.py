@@ -11,12 +11,9 @@ The demo's last stage (writing demo.rrd) interrupted leaves it complete or absen
 from __future__ import annotations
 
 import io
-import os
 import re
 import shutil
 import signal
-import subprocess
-import sys
 import textwrap
 from contextlib import redirect_stdout
 from pathlib import Path
@@ -27,10 +24,10 @@ import pytest
 
 from pipeline import cli, demo, tables
 from pipeline.rerun_log.readback import read_rrd, timelines, verify
+from tests.pipeline.interrupt import interrupt_while_logging
 
 pytestmark = pytest.mark.slow  # one demo run, about 25-40 s on 2 cores, shared by all tests here
 
-ROOT = Path(__file__).resolve().parents[2]
 DEMO_SECONDS = 2.5
 _CACHE: dict = {}
 
@@ -159,20 +156,9 @@ def test_demo_interrupted_while_writing_demo_rrd(demo_run, tmp_path, sig):
     copy = tmp_path / "demo"
     shutil.copytree(out, copy, ignore=shutil.ignore_patterns("sessions"))
     (copy / "demo.rrd").unlink()  # a first run: absent before, absent after
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(copy)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    try:
-        for line in proc.stdout:
-            if line.strip() == "logging":
-                break
-        assert list(copy.glob(".demo.rrd.*.part"))
-        proc.send_signal(sig)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode != 0
+    run = interrupt_while_logging(CHILD, [str(copy)], sig, (copy, ".demo.rrd.*.part"))
+    assert run.parts_seen
+    assert run.returncode != 0
     assert not (copy / "demo.rrd").exists()
     if sig != signal.SIGKILL:
         assert list(copy.glob(".*.part")) == []

@@ -4,13 +4,9 @@ interrupted run leaves it complete or absent, never truncated."""
 
 from __future__ import annotations
 
-import os
 import shutil
 import signal
-import subprocess
-import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -22,8 +18,8 @@ from capture.trajectories import MarkerTrajectories
 from pipeline import cli, tables
 from pipeline.rerun_log.readback import read_rrd, timelines, verify
 from tests.pipeline import synthetic
+from tests.pipeline.interrupt import interrupt_while_logging
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -129,46 +125,24 @@ def test_interrupted_while_writing_the_recording(processed, written, tmp_path, s
     copy = tmp_path / "out"
     shutil.copytree(out, copy)
     before = (copy / "process.rrd").read_bytes()
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, "process", str(folder / "markers_in.parquet"),
-                             "--out", str(copy)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    try:
-        for line in proc.stdout:
-            if line.strip() == "logging":
-                break
-        assert list(copy.glob(".process.rrd.*.part")), "the recording goes to a hidden temporary file"
-        proc.send_signal(sig)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode != 0
+    run = interrupt_while_logging(CHILD, ["process", str(folder / "markers_in.parquet"), "--out", str(copy)], sig,
+                                  (copy, ".process.rrd.*.part"))
+    assert run.parts_seen, "the recording goes to a hidden temporary file"
+    assert run.returncode != 0
     assert (copy / "process.rrd").read_bytes() == before
     ok, output = verify(copy / "process.rrd")
     assert ok, output
     for name in ("markers.parquet", "jaw_pose.parquet", "muscles.parquet"):
         pd.read_parquet(copy / name)  # complete
     if sig != signal.SIGKILL:
-        assert list(copy.glob(".*.part")) == [], proc.stderr.read()
+        assert list(copy.glob(".*.part")) == [], run.stderr
 
 
 def test_interrupted_first_run_leaves_no_recording(processed, tmp_path):
     _, _, folder, _ = processed
     out = tmp_path / "fresh"
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, "process", str(folder / "markers_in.parquet"),
-                             "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    try:
-        for line in proc.stdout:
-            if line.strip() == "logging":
-                break
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 130
+    run = interrupt_while_logging(CHILD, ["process", str(folder / "markers_in.parquet"), "--out", str(out)],
+                                  signal.SIGINT, (out, ".process.rrd.*.part"))
+    assert run.returncode == 130
     assert not (out / "process.rrd").exists()
     assert list(out.glob(".*.part")) == []

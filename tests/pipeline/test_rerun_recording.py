@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,8 +11,8 @@ import rerun as rr
 
 from pipeline.rerun_log.readback import read_rrd, timelines, verify
 from pipeline.rerun_log.recording import recording
+from tests.pipeline.interrupt import interrupt_while_logging
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(autouse=True)
@@ -85,18 +81,9 @@ CHILD = textwrap.dedent("""
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_interrupted_while_logging_leaves_no_file(tmp_path, sig):
     path = tmp_path / "x.rrd"
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    try:
-        assert proc.stdout.readline().strip() == "logging"
-        assert list(tmp_path.glob(".x.rrd.*.part")), "the recording is written to a hidden temporary file"
-        proc.send_signal(sig)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode != 0
+    run = interrupt_while_logging(CHILD, [str(path)], sig, (tmp_path, ".x.rrd.*.part"))
+    assert run.parts_seen, "the recording is written to a hidden temporary file"
+    assert run.returncode != 0
     assert not path.exists()
     if sig != signal.SIGKILL:  # SIGKILL cannot be caught: only then may the hidden file stay
-        assert list(tmp_path.glob(".*.part")) == [], proc.stderr.read()
+        assert list(tmp_path.glob(".*.part")) == [], run.stderr

@@ -5,13 +5,9 @@ run leaves it complete or absent."""
 from __future__ import annotations
 
 import io
-import os
 import signal
-import subprocess
-import sys
 import textwrap
 from contextlib import redirect_stdout
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -20,8 +16,8 @@ from scipy.spatial.transform import Rotation
 
 from pipeline import cli
 from pipeline.rerun_log.readback import read_rrd, timelines, verify
+from tests.pipeline.interrupt import interrupt_while_logging
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -104,21 +100,10 @@ def test_interrupted_replay_keeps_the_earlier_recording(replayed, tmp_path, data
     out = tmp_path / "out"
     shutil.copytree(replayed[0], out)
     before = (out / "replay.rrd").read_bytes()
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, "replay", str(data_dir / "scenarios" / "fuzzy-10N.toml"),
-                             "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    try:
-        for line in proc.stdout:
-            if line.strip() == "logging":
-                break
-        assert list(out.glob(".replay.rrd.*.part"))
-        proc.send_signal(sig)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode != 0
+    run = interrupt_while_logging(CHILD, ["replay", str(data_dir / "scenarios" / "fuzzy-10N.toml"), "--out", str(out)],
+                                  sig, (out, ".replay.rrd.*.part"))
+    assert run.parts_seen
+    assert run.returncode != 0
     assert (out / "replay.rrd").read_bytes() == before
     assert verify(out / "replay.rrd")[0]
     if sig != signal.SIGKILL:

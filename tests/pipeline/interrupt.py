@@ -1,0 +1,39 @@
+"""Stopping a jawlab run in the middle of writing its Rerun recording (for the tests of
+complete-or-absent .rrd files)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class Interrupted:
+    returncode: int
+    stderr: str
+    parts_seen: list[Path]  # the hidden temporary files present when the signal was sent
+
+
+def interrupt_while_logging(code: str, args: list[str], sig: int, parts: tuple[Path, str]) -> Interrupted:
+    """Run `python -c code *args` from the project root; once it prints the line "logging",
+    note the files matching `parts` (folder, glob) and send it `sig`."""
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    try:
+        for line in proc.stdout:
+            if line.strip() == "logging":
+                break
+        folder, pattern = parts
+        seen = list(folder.glob(pattern))
+        proc.send_signal(sig)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return Interrupted(proc.returncode, proc.stderr.read(), seen)
