@@ -19,8 +19,6 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from capture.tomlfile import read_toml  # noqa: F401  (one implementation; pipeline composes capture)
-
 from .errors import InputError
 
 
