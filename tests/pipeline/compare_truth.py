@@ -4,19 +4,20 @@
 
 prints the raw jaw pose's RMS error per DOF (mm, deg) over the frames with a pose, the
 workspace table's largest differences against the truth smoothed by the same moving
-average (on all frames, and on the frames where the pipeline has a pose), and the
+average as the process's (on all frames, and on the frames where the pipeline has a pose), and the
 markers' 3D error.
 """
 
 from __future__ import annotations
 
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from pipeline import filters, tables, workspace
-from pipeline.process_config import load_processing_config
+from pipeline.process_config import load_processing_config, with_overrides
 
 
 def main(argv: list[str]) -> int:
@@ -28,7 +29,9 @@ def main(argv: list[str]) -> int:
     rms = np.sqrt(np.mean((raw[ok] - truth[ok]) ** 2, axis=0))
     print(f"jaw pose RMS error (x, y, z mm; rx, ry, rz deg): {np.round(rms[:3] * 1e3, 3).tolist()} "
           f"{np.round(np.degrees(rms[3:]), 3).tolist()}; {int((~ok).sum())} of {ok.size} frames without a pose")
-    window = load_processing_config().window_samples
+    # the session's own [processing] table over processing.toml, as `jawlab process` used it
+    overrides = tomllib.loads((session / "session.toml").read_text()).get("processing", {})
+    window = with_overrides(load_processing_config(), overrides, session / "session.toml").window_samples
     got = tables.read_workspace_csv(out / "workspace.csv").to_numpy()
     for label, t in (("all truth frames", truth), ("the frames with a pose", np.where(ok[:, None], truth, np.nan))):
         diff = np.abs(got - workspace.workspace(filters.moving_average(t, window)).to_numpy())
