@@ -6,7 +6,8 @@ markers where the tracker can use them (in a window about each predicted marker,
 all windows of a frame measured together by capture.windows; the whole image, by
 capture.detect, until the marker set is found, whenever a body is lost and now and
 then), label them (capture.track; `MarkerTracker.update_windows` when each window
-holds one blob at most, the common case). Only the labelled pixels are kept,
+holds one blob at most, the common case). The window pass and that fast step run as
+compiled kernels (capture.jit) when numba is there. Only the labelled pixels are kept,
 (F, C, M, 2), so memory does not grow with the frame size and grows with the length
 only by those few floats.
 Then one batched triangulation of every marker of every frame (capture.triangulate),
@@ -161,15 +162,18 @@ def per_frame_in_step(paths: Sequence[Path], per_frame: Callable[[np.ndarray], A
 
 
 def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, config: ReconstructConfig,
-                 progress: Progress | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+                 progress: Progress | None = None, compiled: bool | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Detect and label the markers of every frame of the rig's videos (in the rig's order).
 
     Returns labelled pixels (F, C, M, 2) (distorted, NaN where a marker was not found in a
-    view), frame times (F,) s, and the frame rate (Hz).
+    view), frame times (F,) s, and the frame rate (Hz). `compiled`: the per-frame window
+    pass and fast step by their kernels (default when numba is there, capture.jit) or by
+    their numpy paths (False); the results are the same.
     """
     paths = [Path(p) for p in paths]
     n_frames, rate_hz = _check_videos(paths, rig)
-    tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate, rate_hz)
+    tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate, rate_hz, compiled)
     times = np.empty(n_frames)
     import cv2
 
@@ -178,7 +182,7 @@ def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, c
     cv_threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        count = _track_frames(paths, tracker, config.detect, times, n_frames, progress)
+        count = _track_frames(paths, tracker, config.detect, times, n_frames, progress, compiled)
     finally:
         cv2.setNumThreads(cv_threads)
     if count != n_frames:
@@ -190,7 +194,7 @@ def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, c
 
 
 def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfig, times: np.ndarray,
-                  n_frames: int, progress: Progress | None) -> int:
+                  n_frames: int, progress: Progress | None, compiled: bool | None = None) -> int:
     """Decode, detect and track every frame; fills `times`; returns the number of frames."""
     detectors = [MarkerDetector(detect) for _ in paths]
     steps: Iterable = per_frame_in_step(paths, lambda image: image)
@@ -205,7 +209,7 @@ def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfi
         if plan is None:
             tracker.update([detector(image).centres for detector, image in zip(detectors, images)])
         else:
-            blobs = window_blobs(images, plan.points, plan.radius, detect)
+            blobs = window_blobs(images, plan.points, plan.radius, detect, compiled)
             if blobs.mixed:
                 tracker.update([d.centres for d in window_detections(images, plan.points, plan.radius, blobs, detect)])
             else:

@@ -24,7 +24,8 @@ the markers are where the marker set says). From then on, every frame:
 When the detections are what the windows of `search_plan` hold and each window
 holds one blob at most (the common case), steps 2-3 run on arrays and the frame is
 done there if every marker has two or more views and passes every check
-(`update_windows`, the same result as `update`); anything else takes the steps above.
+(`update_windows`, capture.fast_step, compiled by default: the same result as
+`update`); anything else takes the steps above.
 
 Frames that arrive before identification succeeds are kept (detections only,
 small) and tracked backwards from the first identified frame.
@@ -42,6 +43,7 @@ from scipy.optimize import linear_sum_assignment
 
 from .bodies import closest_on_ray, constraint_count, fit_points_and_rays, rigid_fit
 from .camera import Rig
+from .fast_step import FastStepSetup, fast_step, search_windows
 from .identify import (candidate_points, epipolar_distances, fundamental_matrix, match_shape,
                        normalized_projections, pinhole_projections, project_pinhole)
 from .markerset import MarkerSet
@@ -121,7 +123,9 @@ class MarkerTracker:
     """
 
     def __init__(self, rig: Rig, marker_set: MarkerSet, config: TrackConfig,
-                 triangulate_config: TriangulateConfig, rate_hz: float):
+                 triangulate_config: TriangulateConfig, rate_hz: float, compiled: bool | None = None):
+        """`compiled`: the search plan and the fast step by their kernels (default when
+        numba is there) or by their numpy paths (False); capture.fast_step."""
         self.rig = rig
         self.marker_set = marker_set
         self.config = config
@@ -133,11 +137,9 @@ class MarkerTracker:
         self._P = pinhole_projections(rig)
         self._Pn = normalized_projections(rig)
         self._geometry = RigGeometry.of(rig)
-        self._R = np.stack([cam.R for cam in rig])
-        self._t = np.stack([cam.t for cam in rig])
-        self._K = np.stack([cam.K for cam in rig])
-        self._dist = np.stack([cam.dist[:5] for cam in rig])
-        self._focal = np.array([cam.K[0, 0] for cam in rig])
+        self._fast = FastStepSetup.of(rig, config, self._innovation, self.tri_config.max_reprojection_px)
+        self._compiled = compiled
+        self._focal = self._fast.focal
         self._F = [[fundamental_matrix(a, b) for b in rig] for a in rig]
         self._max_swing = np.deg2rad(config.max_swing_deg)
         self._centres = np.stack([cam.center for cam in rig])
@@ -148,8 +150,6 @@ class MarkerTracker:
         self._shape: np.ndarray | None = None  # (M, 3) measured at identification
         n_cams, n_markers = len(rig), len(marker_set)
         self._empty = np.full((n_cams, n_markers, 2), np.nan)
-        self._other = ~np.eye(n_markers, dtype=bool)
-        self._columns = np.arange(n_markers)
         self._planned: tuple | None = None  # (frame, predicted (M, 3), projections (C, M, 2)) of search_plan
 
     # ---- public -------------------------------------------------------------
@@ -183,15 +183,10 @@ class MarkerTracker:
         state = self._state
         if state is None or (state.lost >= self.config.reacquire_after_frames).any():
             return None
-        cfg = self.config
-        predicted = state.position + state.velocity
-        gate = self._gate(state)
-        rescue = np.minimum(self._innovation + cfg.rescue_growth_mm * 1e-3 * state.age, cfg.rescue_radius_mm * 1e-3)
-        px, uv, depth = self._project_all(predicted)  # (C, M, 2), (C, M, 2), (C, M)
+        predicted, px, uv, radius = search_windows(self._fast, state.position, state.velocity, state.age, margin_px,
+                                                   self._compiled)
         self._planned = (self.n_frames, predicted, uv)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            radius = np.maximum(gate, np.where(state.age > 0, rescue * self._focal[:, None] / depth, 0.0)) + margin_px
-        return SearchPlan(px, np.where(np.isfinite(px[..., 0]), radius, np.nan))
+        return SearchPlan(px, radius)
 
     def update_windows(self, centres: np.ndarray) -> None:
         """One frame whose detections are the blobs found in the windows of `search_plan`:
@@ -200,8 +195,8 @@ class MarkerTracker:
 
         The same result as `update` with these detections, faster in the common case:
         each marker's window holds at most its own blob, so its gate does too, and
-        assignment, triangulation and the checks of `_step` run on arrays (`_step_clean`);
-        anything else (a blob in two windows, a marker left with one view, a check that
+        assignment, triangulation and the checks of `_step` run on arrays
+        (capture.fast_step); anything else (a blob in two windows, a marker left with one view, a check that
         fails) goes through `_step`.
         """
         if self._state is not None:
@@ -216,30 +211,6 @@ class MarkerTracker:
             near = (np.abs(c[:, None] - c[None]).max(axis=-1) < 0.5) & np.tri(len(c), k=-1, dtype=bool)
             lists.append(c[~near.any(axis=1)])
         self.update(lists)
-
-    def _project_all(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(M, 3) world points -> distorted pixels (C, M, 2) in every camera (capture.camera's
-        model, all cameras at once), undistorted pixels (C, M, 2) and depths (C, M); NaN
-        behind a camera."""
-        pc = np.einsum("cij,mj->cmi", self._R, points) + self._t[:, None]
-        depth = pc[..., 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            x, y = pc[..., 0] / depth, pc[..., 1] / depth
-        k1, k2, p1, p2, k3 = (self._dist[:, i:i + 1] for i in range(5))
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        K = self._K
-        u = K[:, 0, 0, None] * xd + K[:, 0, 1, None] * yd + K[:, 0, 2, None]
-        v = K[:, 1, 1, None] * yd + K[:, 1, 2, None]
-        px = np.stack([u, v], axis=-1)
-        uv = np.stack([K[:, 0, 0, None] * x + K[:, 0, 1, None] * y + K[:, 0, 2, None],
-                       K[:, 1, 1, None] * y + K[:, 1, 2, None]], axis=-1)
-        behind = depth <= 0
-        px[behind] = np.nan
-        uv[behind] = np.nan
-        return px, uv, depth
 
     def labelled_pixels(self) -> np.ndarray:
         """(F, C, M, 2) labelled distorted pixels of every frame so far (NaN where not found)."""
@@ -299,61 +270,17 @@ class MarkerTracker:
         """`_step` for a frame whose detections are one blob (or none) per marker and camera,
         centres (C, M, 2) distorted px (NaN: none), each in its marker's window only; None
         (and `state` untouched) unless every marker is reconstructed from two or more views
-        and passes every check, when `_step` would do exactly this."""
-        cfg = self.config
-        found = np.isfinite(centres[..., 0])                              # (C, M)
-        with np.errstate(invalid="ignore"):
-            dx = np.abs(centres[:, :, None, 0] - centres[:, None, :, 0])   # (C, M, M)
-        if ((dx < 0.5) & self._other).any() and self._shared_blob(centres):
-            return None   # one blob in two markers' windows: the assignment decides
-        xn = np.full(centres.shape, np.nan)
-        for c, cam in enumerate(self.rig):
-            if found[c].any():
-                xn[c, found[c]] = cam.undistort_pixels(centres[c, found[c]])
-        uv = np.einsum("cij,cmj->cmi", self._K[:, :2, :2], xn) + self._K[:, None, :2, 2]
+        and passes every check, when `_step` would do exactly this (capture.fast_step)."""
         predicted, projected = self._prediction(state)
-        with np.errstate(invalid="ignore"):
-            gap = np.sqrt(((uv - projected) ** 2).sum(axis=-1))
-            chosen = gap < self._gate(state)
-        gap[~chosen] = np.inf
-        # as _step: a view much further from the prediction than the marker's others is dropped
-        ranked = np.sort(gap, axis=0)
-        count = chosen.sum(axis=0)
-        if (count < 2).any():
+        done = fast_step(self._fast, self._shape_distances, self._same_body, centres, state.position,
+                         state.velocity, state.age, state.trusted, predicted, projected, self._compiled)
+        if done is None:
             return None
-        cols = self._columns
-        typical = 0.5 * (ranked[(count - 1) // 2, cols] + ranked[count // 2, cols])   # median of each marker's views
-        chosen &= ~(gap > np.maximum(cfg.outlier_factor * typical, cfg.outlier_floor_px))
-        if (chosen.sum(axis=0) < 2).any():
-            return None
-        geo = self._geometry
-        points = linear_points(geo, xn, chosen.astype(float))
-        h = np.einsum("cij,nj->cni", geo.projections[:, :, :3], points) + geo.projections[:, None, :, 3]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            errors = geo.focal[:, None] * np.sqrt(((h[..., :2] / h[..., 2:3] - xn) ** 2).sum(axis=-1))
-            jump = np.sqrt(((points - predicted) ** 2).sum(axis=1))
-            diff = points[:, None] - points[None]
-            off_shape = np.abs(np.sqrt((diff * diff).sum(axis=-1)) - self._shape_distances) > cfg.shape_tol_mm * 1e-3
-        if ((chosen & ~(errors <= self.tri_config.max_reprojection_px)).any()
-                or ((state.age == 0) & state.trusted & ~(jump <= self._innovation)).any()
-                or (off_shape & self._same_body).any()):
-            return None
-        # every marker measured: _advance's update
-        step = points - state.position
-        both = state.trusted & ((step * step).sum(axis=1) < (cfg.max_step_mm * 1e-3) ** 2)
-        state.velocity = np.where(both[:, None], step, state.velocity * cfg.velocity_damping)
-        state.position = points
+        labels, state.position, state.velocity = done
         state.trusted[:] = True
         state.age[:] = 0
         state.lost[:] = 0
-        return np.where(chosen[..., None], centres, np.nan)
-
-    @staticmethod
-    def _shared_blob(centres: np.ndarray) -> bool:
-        """Whether one blob (within 0.5 px) is in two markers' windows of a camera."""
-        with np.errstate(invalid="ignore"):
-            apart = np.abs(centres[:, :, None] - centres[:, None]).max(axis=-1)
-        return bool(((apart < 0.5) & ~np.eye(centres.shape[1], dtype=bool)).any())
+        return labels
 
     def _prediction(self, state: _State) -> tuple[np.ndarray, np.ndarray]:
         """The markers' predicted positions (M, 3) and their projections (C, M, 2) in

@@ -14,6 +14,10 @@ of what a window of a few thousand pixels takes). A window holding anything else
 per-window method may split or reject by its outline) is MIXED: `window_detections`
 searches it with the per-window method.
 
+The numpy measurement here is the reference; by default the same measurement runs
+compiled (capture.windows_kernel, one call per image: numpy's per-call cost was most of
+this pass), with `compiled=False` this module's numpy path.
+
 Shapes: C cameras, K windows per camera; points (C, K, 2) distorted px, NaN where no
 window; radius (C, K) px.
 """
@@ -22,11 +26,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
 
 from .detect import DetectConfig, Detections, unique_rows, window_bounds, window_rows
+from .jit import use_compiled
 
 #: Status of a window: nothing accepted in it, one blob measured, or anything else.
 NONE, BLOB, MIXED = 0, 1, 2
@@ -61,9 +67,12 @@ class WindowBlobs:
 
 
 def window_blobs(images: Sequence[np.ndarray], points: np.ndarray, radius: np.ndarray,
-                 config: DetectConfig) -> WindowBlobs:
+                 config: DetectConfig, compiled: bool | None = None) -> WindowBlobs:
     """The one blob of every window about `points` (C, K, 2) px with `radius` (C, K) px in
-    `images` (C grey (H, W) uint8); see the module docstring."""
+    `images` (C grey (H, W) uint8); see the module docstring. `compiled`: the kernel
+    (default when numba is there) or the numpy path (False)."""
+    if use_compiled(compiled):
+        return _window_blobs_compiled(images, points, radius, config)
     n_cams, n_win = points.shape[:2]
     rows = np.full((n_cams * n_win, 5), np.nan)
     status = np.zeros(n_cams * n_win, dtype=np.int8)            # NONE
@@ -80,14 +89,45 @@ def window_blobs(images: Sequence[np.ndarray], points: np.ndarray, radius: np.nd
     origin = np.minimum(np.maximum(np.rint(np.where(fits[:, None], flat_p, 0.0)).astype(int) - half[:, None], 0),
                         limits)                                                 # (C K, 2): x0, y0
     sizes = half[fits]
-    for h in ([int(sizes[0])] if sizes.size and (sizes == sizes[0]).all() else np.unique(sizes).tolist()):
-        sel = np.flatnonzero(fits & (half == h)) if len(sizes) < len(half) or h != sizes[0] else np.arange(len(half))
+    # windows of one size are cut out and measured together (all of them, the common case)
+    uniform = sizes.size == half.size and (sizes == sizes[0]).all()
+    for h in ([int(sizes[0])] if uniform else np.unique(sizes).tolist()):
+        sel = np.arange(half.size) if uniform else np.flatnonzero(fits & (half == h))
         side = 2 * h + 1
         crops = np.empty((len(sel), side, side), np.uint8)
         for k, (c, x0, y0) in enumerate(zip(cams[sel].tolist(), origin[sel, 0].tolist(), origin[sel, 1].tolist())):
             crops[k] = images[c][y0:y0 + side, x0:x0 + side]
         status[sel], rows[sel] = _measure(crops, config, flat_p[sel] - origin[sel], flat_r[sel], origin[sel])
     return WindowBlobs(rows.reshape(n_cams, n_win, 5), status.reshape(n_cams, n_win))
+
+
+def _window_blobs_compiled(images: Sequence[np.ndarray], points: np.ndarray, radius: np.ndarray,
+                           config: DetectConfig) -> WindowBlobs:
+    """`window_blobs` by capture.windows_kernel, one call per image."""
+    from .windows_kernel import measure_windows
+
+    n_cams, n_win = points.shape[:2]
+    rows = np.empty((n_cams, n_win, 5))
+    status = np.empty((n_cams, n_win), np.int8)
+    points = np.ascontiguousarray(points, dtype=float)
+    radius = np.ascontiguousarray(np.broadcast_to(radius, (n_cams, n_win)), dtype=float)
+    params = _kernel_params(config)
+    for c, image in enumerate(images):
+        if image.flags.writeable:
+            # one compiled variant for decoded frames (read-only) and any other image
+            image = image.view()
+            image.flags.writeable = False
+        measure_windows(image, points[c], radius[c], params, status[c], rows[c])
+    return WindowBlobs(rows, status)
+
+
+@lru_cache(maxsize=8)
+def _kernel_params(config: DetectConfig) -> np.ndarray:
+    """The settings measure_windows takes, in its order."""
+    params = np.array([config.min_threshold, config.relative_threshold, config.min_contrast, config.min_area_px,
+                       config.max_area_px, config.roi_margin_px, CLEAN_FILL, CLEAN_ELONGATION], dtype=float)
+    params.flags.writeable = False
+    return params
 
 
 def _measure(crops: np.ndarray, config: DetectConfig, points: np.ndarray, radius: np.ndarray,

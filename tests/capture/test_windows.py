@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from capture.detect import MarkerDetector
+from capture.jit import AVAILABLE
 from capture.markerset import load_marker_set
 from capture.reconstruct import load_reconstruct_config
 from capture.track import MarkerTracker
@@ -96,11 +97,14 @@ def window_contents(tracker, margin, centres):
     return one, mixed, inside_any
 
 
+@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.skipif(
+    not AVAILABLE, reason="numba is not installed"))])
 @pytest.mark.parametrize("n_cams,seed", [(3, 41), (2, 42)])
-def test_fast_step_labels_as_the_general_step(config, data_dir, n_cams, seed):
+def test_fast_step_labels_as_the_general_step(config, data_dir, n_cams, seed, compiled):
     # two trackers on the same observations: one given every detection of each frame
     # (update), the other only what its windows hold (update_windows when each window holds
-    # one detection at most, else update with the windows' detections), as reconstruct does
+    # one detection at most, else update with the windows' detections), as reconstruct does;
+    # the fast step by its numpy path and by its kernel (capture.fast_step)
     marker_set = load_marker_set(data_dir / "markers.toml")
     rig = make_rig(n_cams, seed=seed)
     truth = chewing_motion(marker_set.positions, marker_set.bodies, 400, 60.0, seed=seed)
@@ -115,7 +119,7 @@ def test_fast_step_labels_as_the_general_step(config, data_dir, n_cams, seed):
         obs.centres[f][0] = np.vstack([obs.centres[f][0][keep], px_true[0, f, m] + [8.0, 0.0]])
         obs.truth[f][0] = np.append(obs.truth[f][0][keep], -1)
     general = MarkerTracker(rig, marker_set, config.track, config.triangulate, 60.0)
-    windowed = MarkerTracker(rig, marker_set, config.track, config.triangulate, 60.0)
+    windowed = MarkerTracker(rig, marker_set, config.track, config.triangulate, 60.0, compiled=compiled)
     fast = 0
     margin = config.detect.search_margin_px
     for centres in obs.centres:

@@ -1,0 +1,155 @@
+"""The compiled kernels (capture.jit) against OpenCV, capture.camera's projection and their
+numpy paths (the independent reference each was written from), and a rendered session
+tracked both ways."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from capture.fast_step import FastStepSetup, search_windows
+from capture.jit import AVAILABLE
+from capture.markerset import load_marker_set
+from capture.reconstruct import load_reconstruct_config, track_videos
+from capture.windows import BLOB, MIXED, NONE, window_blobs
+from tests.capture.synthetic import draw_discs, make_rig
+
+pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba is not installed: only the numpy paths run")
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_reconstruct_config()
+
+
+def test_undistortion_is_opencvs(config):
+    from capture.fast_step_kernel import undistort_point
+
+    rng = np.random.default_rng(50)
+    for seed in range(3):
+        cam = make_rig(3, seed=seed)[seed]
+        cam.dist = np.array([-0.25, 0.12, 0.002, -0.001, -0.02])   # stronger than any rig of ours
+        pixels = rng.uniform([0, 0], [1280, 720], (400, 2))
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+        ref = cv2.undistortPoints(pixels.reshape(-1, 1, 2), cam.K, cam.dist, criteria=criteria).reshape(-1, 2)
+        got = np.array([undistort_point(u, v, cam.K, cam.dist) for u, v in pixels])
+        # 1e-12 in normalised coordinates is ~1e-9 px
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+
+
+def test_window_blobs_as_the_numpy_path(config):
+    rng = np.random.default_rng(51)
+    images, points, radius = [], [], []
+    for k in range(3):
+        # markers in pairs that touch or nearly, lone ones, some by the image's edges, glints, faint spots
+        centres = rng.uniform([14, 14], [1266, 706], (40, 2))
+        centres[20:30] = np.clip(centres[:10] + rng.uniform(6, 14, (10, 2)), 14, [1266, 706])
+        image = draw_discs((720, 1280), centres, rng.uniform(3, 9), level=rng.uniform(120, 240), gradient=60, seed=k)
+        for _ in range(5):
+            x, y = rng.integers(0, 1280), rng.integers(0, 720)
+            cv2.line(image, (int(x), int(y)), (int(x) + 40, int(y) + 10), 235, 3, cv2.LINE_AA)
+            cv2.circle(image, (int(rng.integers(0, 1280)), int(rng.integers(0, 720))), 6, 70, -1, cv2.LINE_AA)
+        images.append(image)
+        # windows a few px to tens of px off the markers, radii from 5 to 95 px (sizes mixed in one frame)
+        points.append(np.vstack([centres, rng.uniform([0, 0], [1280, 720], (20, 2))]) + rng.normal(0, 8, (60, 2)))
+        radius.append(rng.uniform(5, 95, 60))
+    points, radius = np.stack(points), np.stack(radius)
+    points[0, :3] = np.nan
+    radius[1, 3] = np.nan
+    radius[2, 4] = 400.0          # larger than the image: the per-window method
+    numpy_blobs = window_blobs(images, points, radius, config.detect, compiled=False)
+    compiled = window_blobs(images, points, radius, config.detect, compiled=True)
+    # every status occurs, and the kernel decides each window as the numpy path does
+    assert {NONE, BLOB, MIXED} <= set(numpy_blobs.status.ravel().tolist())
+    np.testing.assert_array_equal(compiled.status, numpy_blobs.status)
+    np.testing.assert_allclose(compiled.rows, numpy_blobs.rows, rtol=0, atol=1e-9)
+
+
+def test_search_windows_project_as_the_camera_model(config, data_dir):
+    rig = make_rig(4, seed=52)
+    setup = FastStepSetup.of(rig, config.track, 1e-3, 3.0)
+    rng = np.random.default_rng(52)
+    position = rng.uniform(-0.05, 0.05, (6, 3))
+    velocity = rng.normal(0, 1e-3, (6, 3))
+    age = np.array([0, 0, 1, 3, 0, 12])
+    position[5] = [0.9, 0.0, 0.0]       # behind camera 0 (cameras sit 0.5 m out on the arc)
+    ours = search_windows(setup, position, velocity, age, 20.0, compiled=True)
+    ref = search_windows(setup, position, velocity, age, 20.0, compiled=False)
+    for a, b in zip(ours, ref):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+    # the distorted projections are capture.camera's
+    projected = rig.project(position + velocity)
+    seen = np.isfinite(ours[1][..., 0])
+    assert not seen.all()
+    np.testing.assert_allclose(ours[1][seen], projected[seen], atol=1e-9)
+
+
+def test_rendered_session_tracks_as_the_numpy_path(rendered_session, config):
+    # the whole per-frame loop on real (rendered, AV1) videos: kernels vs numpy paths
+    folder, truth = rendered_session.folder, rendered_session.truth
+    rig = truth.rig
+    marker_set = load_marker_set(folder / "markers.toml")
+    paths = [folder / "videos" / f"{name}.mp4" for name in rig.names]
+    ref, _, _ = track_videos(paths, rig, marker_set, config, compiled=False)
+    got, _, _ = track_videos(paths, rig, marker_set, config, compiled=True)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    np.testing.assert_allclose(got[np.isfinite(got)], ref[np.isfinite(ref)], rtol=0, atol=1e-6)
+    # and they are the markers' images
+    seen = np.isfinite(got[..., 0])
+    assert seen[truth.visible].mean() > 0.99 and not seen[~truth.visible].any()
+    assert np.linalg.norm(got - truth.pixels, axis=-1)[seen].max() < 1.0
+
+
+def test_fast_step_as_the_numpy_path(config, data_dir):
+    # frames of a known motion through a 3-camera rig, each with what the fast step must
+    # judge: a view missing, a view pulled a few px (dropped as far from the others, or
+    # failing the reprojection limit), a marker moved off its body's shape or too far from
+    # its prediction, one blob in two windows, markers not trusted or extrapolated
+    from capture.fast_step import fast_step
+
+    marker_set = load_marker_set(data_dir / "markers.toml")
+    rig = make_rig(3, seed=53)
+    setup = FastStepSetup.of(rig, config.track, 1e-3, config.track.max_reprojection_px)
+    shape = marker_set.positions - marker_set.positions.mean(axis=0)
+    distances = np.linalg.norm(shape[:, None] - shape[None], axis=-1)
+    bodies = np.array(marker_set.bodies)
+    same_body = bodies[:, None] == bodies[None]
+    rng = np.random.default_rng(53)
+    n_markers = len(shape)
+    outcomes = {"passed": 0, "refused": 0, "view dropped": 0}
+    for trial in range(300):
+        truth = shape + rng.normal(0, 2e-3, 3)
+        step = rng.normal(0, 0.5e-3, (n_markers, 3))
+        position = truth - step
+        velocity = step + rng.normal(0, 0.1e-3, (n_markers, 3))
+        age = np.where(rng.random(n_markers) < 0.15, rng.integers(1, 4, n_markers), 0)
+        trusted = rng.random(n_markers) > 0.1
+        centres = rig.project(truth) + rng.normal(0, 0.05, (3, n_markers, 2))
+        kind = trial % 6
+        m, c = rng.integers(n_markers), rng.integers(3)
+        if kind == 1:
+            centres[c, m] = np.nan
+        elif kind == 2:
+            centres[c, m] += rng.uniform(2, 9) * np.array([np.cos(a := rng.uniform(0, 6.3)), np.sin(a)])
+        elif kind == 3:
+            off = truth.copy()
+            off[m] += rng.normal(0, 3e-3, 3)
+            centres[:, m] = rig.project(off)[:, m]
+        elif kind == 4 and rng.random() < 0.5:
+            centres[c, (m + 1) % n_markers] = centres[c, m] + rng.uniform(-0.3, 0.3, 2)
+        predicted, _, projected, _ = search_windows(setup, position, velocity, age, 20.0, compiled=False)
+        args = (setup, distances, same_body, centres, position, velocity, age, trusted, predicted, projected)
+        ref = fast_step(*args, compiled=False)
+        got = fast_step(*args, compiled=True)
+        assert (ref is None) == (got is None), trial
+        if ref is None:
+            outcomes["refused"] += 1
+            continue
+        outcomes["passed"] += 1
+        outcomes["view dropped"] += int((np.isnan(ref[0]) & np.isfinite(centres)).any())
+        np.testing.assert_array_equal(np.isnan(got[0]), np.isnan(ref[0]))
+        np.testing.assert_allclose(got[0][np.isfinite(got[0])], ref[0][np.isfinite(ref[0])], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-12)   # m: 1e-9 mm
+        np.testing.assert_allclose(got[2], ref[2], rtol=0, atol=1e-12)
+    assert min(outcomes.values()) >= 20, outcomes
