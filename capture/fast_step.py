@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import fast_step_kernel as kernel
 from .camera import Rig
 from .jit import use_compiled
 from .triangulate import RigGeometry, linear_points
@@ -74,14 +75,12 @@ def search_windows(setup: FastStepSetup, position: np.ndarray, velocity: np.ndar
     in distorted and in undistorted px, and the windows' radii (C, M) px (NaN where a
     marker is behind a camera). age: (M,) frames since each position was trusted."""
     if use_compiled(compiled):
-        from .fast_step_kernel import plan_windows
-
         n_cams, n_markers = len(setup.focal), len(position)
         predicted = np.empty((n_markers, 3))
         px = np.empty((n_cams, n_markers, 2))
         uv = np.empty((n_cams, n_markers, 2))
         radius = np.empty((n_cams, n_markers))
-        plan_windows(position, velocity, age, setup.R, setup.t, setup.K, setup.dist, setup.focal,
+        kernel.plan_windows(position, velocity, age, setup.R, setup.t, setup.K, setup.dist, setup.focal,
                      setup.plan_limits, float(margin_px), predicted, px, uv, radius)
         return predicted, px, uv, radius
     innovation, rescue_growth, rescue_radius = setup.plan_limits[3:]
@@ -134,15 +133,14 @@ def fast_step(setup: FastStepSetup, shape_distances: np.ndarray, same_body: np.n
     does exactly this, and the markers are all trusted, age 0); None otherwise.
     """
     if use_compiled(compiled):
-        from .fast_step_kernel import step_clean
-
         labels = np.empty(centres.shape)
         new_position = np.empty(position.shape)
         new_velocity = np.empty(velocity.shape)
         geo = setup.geometry
-        if step_clean(np.ascontiguousarray(centres, dtype=float), setup.K, setup.dist, geo.projections, geo.basis_t,
-                      geo.focal, predicted, projected, setup.gate(age), position, velocity, age, trusted,
-                      shape_distances, same_body, setup.step_limits, labels, new_position, new_velocity):
+        if kernel.step_clean(np.ascontiguousarray(centres, dtype=float), setup.K, setup.dist, geo.projections,
+                             geo.basis_t, geo.focal, predicted, projected, position, velocity, age, trusted,
+                             shape_distances, same_body, setup.plan_limits, setup.step_limits, labels,
+                             new_position, new_velocity):
             return labels, new_position, new_velocity
         return None
     factor, floor, max_reprojection, innovation, shape_tol, max_step2, damping = setup.step_limits

@@ -98,11 +98,12 @@ def plan_windows(position, velocity, age, R, t, K, dist, focal, limits, margin,
 
 
 @njit
-def step_clean(centres, K, dist, projections, basis_t, focal, predicted, projected, gate, position, velocity,
-               age, trusted, shape_distances, same_body, limits, labels, new_position,
+def step_clean(centres, K, dist, projections, basis_t, focal, predicted, projected, position, velocity,
+               age, trusted, shape_distances, same_body, plan_limits, limits, labels, new_position,
                new_velocity):  # pragma: no cover - compiled
     """capture.fast_step.fast_step: True (and labels, new_position, new_velocity written)
     when the frame passes, False when the general step must take it."""
+    gate_px, gate_growth, max_gate = plan_limits[0], plan_limits[1], plan_limits[2]
     factor, floor, max_reprojection, innovation = limits[0], limits[1], limits[2], limits[3]
     shape_tol, max_step2, damping = limits[4], limits[5], limits[6]
     n_cams, n_markers = centres.shape[0], centres.shape[1]
@@ -126,7 +127,7 @@ def step_clean(centres, K, dist, projections, basis_t, focal, predicted, project
             du = K[c, 0, 0] * x + K[c, 0, 1] * y + K[c, 0, 2] - projected[c, m, 0]
             dv = K[c, 1, 0] * x + K[c, 1, 1] * y + K[c, 1, 2] - projected[c, m, 1]
             g = math.sqrt(du * du + dv * dv)
-            if g < gate[m]:
+            if g < min(gate_px + gate_growth * age[m], max_gate):
                 chosen[c, m] = True
                 gap[c, m] = g
     # a view much further from the prediction than the marker's others (median) is dropped

@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 
 from .detect import DetectConfig, Detections, unique_rows, window_bounds, window_rows
+from . import windows_kernel as kernel
 from .jit import use_compiled
 
 #: Status of a window: nothing accepted in it, one blob measured, or anything else.
@@ -104,8 +105,6 @@ def window_blobs(images: Sequence[np.ndarray], points: np.ndarray, radius: np.nd
 def _window_blobs_compiled(images: Sequence[np.ndarray], points: np.ndarray, radius: np.ndarray,
                            config: DetectConfig) -> WindowBlobs:
     """`window_blobs` by capture.windows_kernel, one call per image."""
-    from .windows_kernel import measure_windows
-
     n_cams, n_win = points.shape[:2]
     rows = np.empty((n_cams, n_win, 5))
     status = np.empty((n_cams, n_win), np.int8)
@@ -117,7 +116,7 @@ def _window_blobs_compiled(images: Sequence[np.ndarray], points: np.ndarray, rad
             # one compiled variant for decoded frames (read-only) and any other image
             image = image.view()
             image.flags.writeable = False
-        measure_windows(image, points[c], radius[c], params, status[c], rows[c])
+        kernel.measure_windows(image, points[c], radius[c], params, status[c], rows[c])
     return WindowBlobs(rows, status)
 
 

@@ -4,7 +4,11 @@
   rendered 3-camera 1280x720 AV1 session (capture.synth, through `jawlab synth`'s code),
   beside decode-only of the same files in the same run (target: >= 70 % of decode-only),
   with the reader reconstruct uses (one decoder thread per camera), one file at a time, and
-  side by side with the decoder's own threads; the note gives the CPU time of each;
+  side by side with the decoder's own threads; the note gives the CPU time of each; the
+  same with the numpy paths instead of the compiled kernels (capture.jit), whose labels
+  must be the same;
+- the kernels' compilation in a fresh interpreter with an empty cache (a fresh clone's
+  first run) beside loading them from the cache;
 - triangulated points/s for 2 and 4 views beside cv2.triangulatePoints for 2 views
   (target: faster for any number of views);
 - peak memory (ru_maxrss of a fresh interpreter) of reconstruct for a video twice as long
@@ -90,12 +94,14 @@ def _per_camera_rows(repeats: int, session) -> list[Row]:
         for t in threads:
             t.join()
 
-    def full():
-        track_videos(paths, rig, marker_set, config)
+    labels = {}
+
+    def full(compiled=None):
+        labels[compiled] = track_videos(paths, rig, marker_set, config, compiled=compiled)[0]
 
     # interleave them so load from elsewhere on the machine hits them alike
     runs = (("full", full), ("threaded", decode_threaded), ("sequential", decode_sequential),
-            ("own threads", decode_threaded_own))
+            ("own threads", decode_threaded_own), ("numpy", lambda: full(False)))
     times = {name: [] for name, _ in runs}
     cpu = {name: [] for name, _ in runs}
     full(), decode_threaded(), decode_sequential()
@@ -109,6 +115,9 @@ def _per_camera_rows(repeats: int, session) -> list[Row]:
     med = {k: statistics.median(v) for k, v in rate.items()}
     cpu_ms = {k: 1e3 * statistics.median(v) / count for k, v in cpu.items()}
     spread = (min(rate["full"]), max(rate["full"]))
+    a, b = labels[None], labels[False]
+    same = bool((np.isnan(a) == np.isnan(b)).all())
+    off = float(np.nanmax(np.abs(a - b))) if same and np.isfinite(a).any() else float("nan")
     note = (f"rendered session (capture.synth), {n_cams} cameras x {n_frames} frames, 1280x720 AV1 100 Hz; "
             "decode + detect + track, frames/s per camera; target ratio >= 0.7; CPU per camera-frame "
             f"{cpu_ms['full']:.3f} ms vs {cpu_ms['threaded']:.3f} ms decode only (CPU ratio "
@@ -123,6 +132,11 @@ def _per_camera_rows(repeats: int, session) -> list[Row]:
             med["own threads"], "3 files side by side", True, spread,
             "peer: the cameras decoded side by side with the decoder's own threads each (reconstruct uses "
             f"one per camera: on 2 cores that decodes faster); CPU {cpu_ms['own threads']:.3f} ms per camera-frame"),
+        Row("capture: same, numpy paths (compiled=False) vs decode only", med["numpy"], "frames/s",
+            med["threaded"], "decode only", True, (min(rate["numpy"]), max(rate["numpy"])),
+            f"the window pass and fast step without the kernels; CPU per camera-frame {cpu_ms['numpy']:.3f} ms "
+            f"(CPU ratio {cpu_ms['threaded'] / cpu_ms['numpy']:.2f}); labels of the two paths "
+            + (f"identical, centres within {off:.1e} px" if same else "DIFFER")),
     ]
 
 
@@ -200,11 +214,33 @@ def _memory_row(sessions: dict[str, tuple]) -> Row:
                f"{traced['short']:.1f} MB; target: ratio >= 0.91 (at most 10 % more)")
 
 
+_WARM_UP = "from capture.jit import warm_up; print(warm_up())"
+
+
+def _compile_row() -> Row | None:
+    """The kernels compiled in a fresh interpreter with an empty cache, beside loaded from it."""
+    import os
+
+    from capture.jit import AVAILABLE
+
+    if not AVAILABLE:
+        return None
+    with tempfile.TemporaryDirectory(prefix="bench_capture_numba.") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        seconds = [float(subprocess.run([sys.executable, "-c", _WARM_UP], capture_output=True, text=True,
+                                        check=True, cwd=ROOT, env=env).stdout.split()[-1]) for _ in range(2)]
+    return Row("capture kernels: compile on first use, empty cache", seconds[0], "s", None, "", False, None,
+               "capture.jit.warm_up in a fresh interpreter (a fresh clone's first run pays this once); the next "
+               f"process loads them from the cache (normally capture/__pycache__) in {seconds[1]:.2f} s")
+
+
 def bench(repeats: int) -> list[Row]:
     with tempfile.TemporaryDirectory(prefix="bench_capture.") as tmp:
         folder = Path(tmp)
         sessions = {"long": _session(folder / "long", 4.0), "short": _session(folder / "short", 2.0)}
         rows = _per_camera_rows(repeats, sessions["long"])
+        compile_row = _compile_row()
+        rows += [compile_row] if compile_row is not None else []
         rows += _triangulation_rows(repeats)
         rows.append(_memory_row(sessions))
     return rows
