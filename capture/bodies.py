@@ -99,6 +99,59 @@ def fit_points_and_rays(shape: np.ndarray, R: np.ndarray, t: np.ndarray, points:
     return R, t, miss
 
 
+def place_body(shape: np.ndarray, strong: np.ndarray, measured: np.ndarray, predicted: np.ndarray,
+               rays: list, max_miss: float, max_swing: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Where one rigid body puts its markers that were not reconstructed, in one frame.
+
+    shape (n, 3); strong (n,) the markers reconstructed from two or more views, at
+    measured (n, 3) (rows of the others unused); predicted (n, 3) where each marker was
+    expected; rays: n items, (centre (3,), direction (3,)) of a marker seen by one view,
+    or None. The pose is fitted to the reconstructed markers (points) and the single views
+    (rays) when they fix it, the others' predictions lightly weighted: a single-view
+    marker is put where its ray passes closest to the fitted body, an unseen one where the
+    body puts it. A single view whose ray the fitted body misses by more than `max_miss`
+    (m), or that would swing the body by more than `max_swing` (rad), saw something else
+    and is rejected (the worst first, then the fit again).
+
+    Returns positions (n, 3) (measured where strong), rejected (n,) bool, and whether the
+    pose is determined (three reconstructed markers, or points and rays that fix it).
+    """
+    rays = list(rays)
+    rejected = np.zeros(len(shape), dtype=bool)
+    prior = np.where(strong[:, None], measured, predicted)
+    R, t = rigid_fit(shape, prior, np.where(strong, 1.0, 0.02))
+    single = np.array([ray is not None for ray in rays])
+    determined = False
+    if strong.any() and constraint_count(strong.sum(), single.sum()) >= 6 and single.any():
+        centres = np.array([ray[0] if ray is not None else np.zeros(3) for ray in rays])
+        directions = np.array([ray[1] if ray is not None else np.zeros(3) for ray in rays])
+        for _ in range(2):
+            R1, t1, miss = fit_points_and_rays(shape, R, t, prior, np.where(strong, 1.0, 0.0004),
+                                               centres, directions, single.astype(float))
+            swing = np.arccos(np.clip((np.trace(R1 @ R.T) - 1) / 2, -1, 1))
+            wrong = single & (miss > max_miss)
+            if swing > max_swing:
+                wrong = single.copy()
+            if not wrong.any():
+                R, t = R1, t1
+                determined = True
+                break
+            # a single view at odds with the body saw something else: drop the worst
+            k = int(np.argmax(np.where(wrong, miss, -1.0))) if swing <= max_swing else None
+            for k in ([k] if k is not None else list(np.flatnonzero(single))):
+                rejected[k] = True
+                rays[k] = None
+                single[k] = False
+            if constraint_count(strong.sum(), single.sum()) < 6 or not single.any():
+                break
+    determined |= bool(strong.sum() >= 3)
+    body = shape @ R.T + t
+    positions = np.where(strong[:, None], measured, body)
+    for k in np.flatnonzero(~strong & single):
+        positions[k] = closest_on_ray(*rays[k], body[k])
+    return positions, rejected, bool(determined)
+
+
 # ---- batched over frames (F): the same fits for a whole recording --------------------------
 
 def kabsch(reference: np.ndarray, measured: np.ndarray,

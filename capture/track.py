@@ -41,13 +41,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .bodies import closest_on_ray, constraint_count, fit_points_and_rays, rigid_fit
+from .bodies import closest_on_ray, place_body
 from .camera import Rig
 from .fast_step import FastStepSetup, fast_step, search_windows
 from .identify import (candidate_points, epipolar_distances, fundamental_matrix, match_shape,
                        normalized_projections, pinhole_projections, project_pinhole)
 from .markerset import MarkerSet
-from .triangulate import RigGeometry, TriangulateConfig, linear_points, triangulate, triangulate_normalized
+from .triangulate import RigGeometry, TriangulateConfig, triangulate, triangulate_normalized
 
 
 @dataclass(frozen=True)
@@ -468,42 +468,14 @@ class MarkerTracker:
             if strong.all():
                 state.lost[b] = 0
                 continue
-            shape = self._shape[idx]
-            # the pose from the reconstructed markers, the others' predictions lightly weighted
-            prior = np.where(strong[:, None], new[idx], predicted[idx])
-            R, t = rigid_fit(shape, prior, np.where(strong, 1.0, 0.02))
-            single = np.array([rays[m] is not None for m in idx])
-            determined = False
-            if strong.any() and constraint_count(strong.sum(), single.sum()) >= 6 and single.any():
-                centres = np.array([rays[m][0] if rays[m] is not None else np.zeros(3) for m in idx])
-                directions = np.array([rays[m][1] if rays[m] is not None else np.zeros(3) for m in idx])
-                for _ in range(2):
-                    R1, t1, miss = fit_points_and_rays(shape, R, t, prior, np.where(strong, 1.0, 0.0004),
-                                                       centres, directions, single.astype(float))
-                    swing = np.arccos(np.clip((np.trace(R1 @ R.T) - 1) / 2, -1, 1))
-                    wrong = single & (miss > tol)
-                    if swing > self._max_swing:
-                        wrong = single.copy()
-                    if not wrong.any():
-                        R, t = R1, t1
-                        determined = True
-                        break
-                    # a single view at odds with the body saw something else: drop the worst
-                    k = int(np.argmax(np.where(wrong, miss, -1.0))) if swing <= self._max_swing else None
-                    drop = [k] if k is not None else list(np.flatnonzero(single))
-                    for k in drop:
-                        rejected[idx[k]] = True
-                        rays[idx[k]] = None
-                        weight[idx[k]] = 0.0
-                        single[k] = False
-                    if constraint_count(strong.sum(), single.sum()) < 6 or not single.any():
-                        break
-            determined |= strong.sum() >= 3
-            body = shape @ R.T + t
-            for k in np.flatnonzero(~strong):
-                m = idx[k]
-                new[m] = closest_on_ray(*rays[m], body[k]) if rays[m] is not None else body[k]
-                trusted[m] = determined
+            placed, wrong, determined = place_body(self._shape[idx], strong, new[idx], predicted[idx],
+                                                   [rays[m] for m in idx], tol, self._max_swing)
+            for m in idx[wrong]:
+                rejected[m] = True
+                rays[m] = None
+                weight[m] = 0.0
+            new[idx[~strong]] = placed[~strong]
+            trusted[idx[~strong]] = determined
             # with fewer than two reconstructed markers and no rays to fix it, the body's
             # pose is unknown: after a while it is looked for anew
             state.lost[b] = 0 if determined or strong.sum() >= 2 else state.lost[b] + 1

@@ -31,7 +31,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from .detect import DetectConfig, Detections, unique_rows, window_bounds, window_rows
+from .detect import DetectConfig, Detections, unique_rows, window_rows
 from . import windows_kernel as kernel
 from .jit import use_compiled
 

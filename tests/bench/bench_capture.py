@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tests.bench.common import Row, rate_row, run_times
+from tests.bench.common import Row, rate_row
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 
