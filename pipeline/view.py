@@ -15,6 +15,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -61,10 +62,13 @@ def check_recording(path: Path) -> None:
         raise InputError(f"{path}: no such file")
     import rerun.chunk as rrc
 
-    try:
-        rrc.RrdReader(str(path)).recordings()
-    except Exception as exc:  # the reader raises several types on a bad file
-        raise InputError(f"{path}: not a complete Rerun recording ({exc})") from None
+    # A cut file also makes the reader warn that it has no footer: the error below says it once.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        try:
+            rrc.RrdReader(str(path)).recordings()
+        except Exception as exc:  # the reader raises several types on a bad file
+            raise InputError(f"{path}: not a complete Rerun recording ({exc})") from None
 
 
 def run(args) -> int:

@@ -240,6 +240,20 @@ def _leg_constants(robot: Robot) -> tuple:
     return cached
 
 
+def leg_vector_one(R: tuple, px: float, py: float, pz: float, ax: float, ay: float, az: float,
+                   bx: float, by: float, bz: float) -> tuple[float, ...]:
+    """One leg of one pose on floats (eq. 2): R the platform rotation, 9 floats row by row,
+    p its position, a the leg's base joint, b its platform joint in the platform frame (m).
+    Returns r = R b (3), the leg length q = |p + r - a| (m) and its unit vector n (3)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    rx = r00 * bx + r01 * by + r02 * bz
+    ry = r10 * bx + r11 * by + r12 * bz
+    rz = r20 * bx + r21 * by + r22 * bz
+    lx, ly, lz = px + rx - ax, py + ry - ay, pz + rz - az
+    q = math.sqrt(lx * lx + ly * ly + lz * lz)
+    return rx, ry, rz, q, lx / q, ly / q, lz / q
+
+
 def bias_forces_one(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray) -> np.ndarray:
     """(6,) c(X, t) for ONE state, p (3,), R (3, 3), twist (6,): `bias_forces` (the same
     virtual-work sum with t' = 0, term by term) on Python floats. bias_forces spends ~0.25 ms
@@ -247,17 +261,13 @@ def bias_forces_one(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarra
     directly, ~5 times faster (tests/replay/test_dynamics.py checks it against bias_forces)."""
     legs, m_c, m_p, c1, c2, i_perp, i_axial, m_t, com, inertia, (gx, gy, gz) = _leg_constants(robot)
     px, py, pz = (float(x) for x in np.ravel(p))
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(x) for x in np.ravel(R))
+    R9 = tuple(float(x) for x in np.ravel(R))
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R9
     vx, vy, vz, wx, wy, wz = (float(x) for x in np.ravel(twist))
     d_axial = i_axial - i_perp
     Q = [0.0] * 6
     for ax, ay, az, bx, by, bz, ux, uy, uz in legs:
-        rx = r00 * bx + r01 * by + r02 * bz
-        ry = r10 * bx + r11 * by + r12 * bz
-        rz = r20 * bx + r21 * by + r22 * bz
-        lx, ly, lz = px + rx - ax, py + ry - ay, pz + rz - az
-        q = math.sqrt(lx * lx + ly * ly + lz * lz)
-        nx, ny, nz = lx / q, ly / q, lz / q
+        rx, ry, rz, q, nx, ny, nz = leg_vector_one(R9, px, py, pz, ax, ay, az, bx, by, bz)
         # velocity of the S-joint centre, leg rate, n'
         sx, sy, sz = vx + wy * rz - wz * ry, vy + wz * rx - wx * rz, vz + wx * ry - wy * rx
         qd = nx * sx + ny * sy + nz * sz
@@ -345,15 +355,11 @@ def mass_matrix_one(robot: Robot, p: np.ndarray, R: np.ndarray, jtj_weight: floa
     (tests/replay/test_dynamics.py checks it against mass_matrix)."""
     legs, m_c, m_p, c1, c2, i_perp, i_axial, m_t, com, inertia, _ = _leg_constants(robot)
     px, py, pz = (float(x) for x in np.ravel(p))
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(x) for x in np.ravel(R))
+    R9 = tuple(float(x) for x in np.ravel(R))
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R9
     U = [0.0] * 21  # the upper triangle, row by row
     for ax, ay, az, bx, by, bz, ux, uy, uz in legs:
-        rx = r00 * bx + r01 * by + r02 * bz
-        ry = r10 * bx + r11 * by + r12 * bz
-        rz = r20 * bx + r21 * by + r22 * bz
-        lx, ly, lz = px + rx - ax, py + ry - ay, pz + rz - az
-        q = math.sqrt(lx * lx + ly * ly + lz * lz)
-        nx, ny, nz = lx / q, ly / q, lz / q
+        rx, ry, rz, q, nx, ny, nz = leg_vector_one(R9, px, py, pz, ax, ay, az, bx, by, bz)
         c = ux * nx + uy * ny + uz * nz
         k = c / (1 - c * c)
         tx, ty, tz = uy * nz - uz * ny, uz * nx - ux * nz, ux * ny - uy * nx

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from .control import ControlSettings, ForceLoop
-from .dynamics import bias_forces_one, inverse_dynamics, mass_matrix, mass_matrix_one
+from .dynamics import bias_forces_one, inverse_dynamics, leg_vector_one, mass_matrix, mass_matrix_one
 from .kinematics import pose_to_matrix
 from .robot import Robot
 
@@ -116,7 +116,7 @@ def run_one(robot: Robot, settings: ControlSettings, fuzzy: bool, side: float, s
     lo, hi = robot.stroke_min + safety.stroke_margin, robot.stroke_max - safety.stroke_margin
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
     loop = ForceLoop(settings, fuzzy, dt, side * surface_z)
-    legs_ab = [tuple(b) + tuple(a) for a, b in zip(robot.base_points.tolist(), robot.platform_points.tolist())]
+    legs_ab = [tuple(a) + tuple(b) for a, b in zip(robot.base_points.tolist(), robot.platform_points.tolist())]
 
     Q = reference_leg_terms(robot, ref_pose, ref_twist)  # (S, 5, 6)
     l0 = np.sqrt(Q[:, 0])
@@ -148,13 +148,8 @@ def run_one(robot: Robot, settings: ControlSettings, fuzzy: bool, side: float, s
         # Actual legs (eqs. 2-4): r = R b, u the unit leg vector, J row = [u, r x u]; with each
         # row its leg's length and rate.
         J = []
-        for bx, by, bz, ax, ay, az in legs_ab:
-            rx = r00 * bx + r01 * by + r02 * bz
-            ry = r10 * bx + r11 * by + r12 * bz
-            rz = r20 * bx + r21 * by + r22 * bz
-            lx, ly, lz = rx + px - ax, ry + py - ay, rz + pz - az
-            L = math.sqrt(lx * lx + ly * ly + lz * lz)
-            ux, uy, uz = lx / L, ly / L, lz / L
+        for ax, ay, az, bx, by, bz in legs_ab:
+            rx, ry, rz, L, ux, uy, uz = leg_vector_one(R, px, py, pz, ax, ay, az, bx, by, bz)
             qx, qy, qz = ry * uz - rz * uy, rz * ux - rx * uz, rx * uy - ry * ux
             J.append((ux, uy, uz, qx, qy, qz, L, ux * vx + uy * vy + uz * vz + qx * wx + qy * wy + qz * wz))
         rec_len.extend([row[6] for row in J])

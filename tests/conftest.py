@@ -20,6 +20,14 @@ def data_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
+def marker_set(data_dir):
+    """The default marker set, data/markers.toml."""
+    from capture.markerset import load_marker_set
+
+    return load_marker_set(data_dir / "markers.toml")
+
+
+@pytest.fixture(scope="session")
 def shared_data() -> Path:
     """../shared/data: the real recordings and the published jaw model."""
     path = SHARED / "data"

@@ -11,16 +11,11 @@ import pytest
 from capture.fast_step import FastStepSetup, search_windows
 from capture.jit import AVAILABLE
 from capture.markerset import load_marker_set
-from capture.reconstruct import load_reconstruct_config, track_videos
+from capture.reconstruct import track_videos
 from capture.windows import BLOB, MIXED, NONE, window_blobs
 from tests.capture.synthetic import draw_discs, make_rig
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba is not installed: only the numpy paths run")
-
-
-@pytest.fixture(scope="module")
-def config():
-    return load_reconstruct_config()
 
 
 def test_undistortion_is_opencvs(config):

@@ -12,18 +12,12 @@ import pytest
 
 from capture.camera import Camera, Rig
 from capture.errors import InputError
-from capture.markerset import load_marker_set
 from capture.reconstruct import load_reconstruct_config, reconstruct, reconstruct_views
 from capture.video import write_video
 from tests.capture.synthetic import chewing_motion, make_rig, render_frames
 
 N_FRAMES = 150
 RATE = 60.0
-
-
-@pytest.fixture(scope="module")
-def marker_set(data_dir):
-    return load_marker_set(data_dir / "markers.toml")
 
 
 @pytest.fixture(scope="module")

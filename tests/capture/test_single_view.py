@@ -15,23 +15,12 @@ import numpy as np
 import pytest
 
 from capture.camera import Camera, Rig
-from capture.markerset import load_marker_set
 from capture.reconstruct import load_reconstruct_config, triangulate_labelled
 from capture.single_view import body_single_views
 from capture.triangulate import triangulate, undistort
 from tests.capture.synthetic import chewing_motion, make_rig
 
 NOISE_PX = 0.1
-
-
-@pytest.fixture(scope="module")
-def config():
-    return load_reconstruct_config()
-
-
-@pytest.fixture(scope="module")
-def marker_set(data_dir):
-    return load_marker_set(data_dir / "markers.toml")
 
 
 def bodies_of(marker_set):

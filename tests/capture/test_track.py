@@ -12,21 +12,9 @@ import numpy as np
 import pytest
 
 from capture.identify import candidate_points, epipolar_distances, fundamental_matrix, match_shape
-from capture.markerset import load_marker_set
-from capture.reconstruct import load_reconstruct_config
 from capture.track import MarkerTracker
 from capture.triangulate import triangulate
 from tests.capture.synthetic import chewing_motion, make_rig, observe
-
-
-@pytest.fixture(scope="module")
-def config():
-    return load_reconstruct_config()
-
-
-@pytest.fixture(scope="module")
-def marker_set(data_dir):
-    return load_marker_set(data_dir / "markers.toml")
 
 
 def run_tracker(rig, marker_set, config, centres, rate_hz):

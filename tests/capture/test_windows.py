@@ -11,15 +11,9 @@ import pytest
 from capture.detect import MarkerDetector
 from capture.jit import AVAILABLE
 from capture.markerset import load_marker_set
-from capture.reconstruct import load_reconstruct_config
 from capture.track import MarkerTracker
 from capture.windows import BLOB, MIXED, NONE, window_blobs, window_detections
 from tests.capture.synthetic import chewing_motion, draw_discs, make_rig, observe
-
-
-@pytest.fixture(scope="module")
-def config():
-    return load_reconstruct_config()
 
 
 def test_blobs_at_their_centres_and_as_the_per_window_method(config):

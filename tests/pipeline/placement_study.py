@@ -38,8 +38,20 @@ rest_s = 0.8
 strokes = ["clench", "grind"]
 period_s = 0.6
 [motion.clench]
-opening_deg = 14.0
+opening_deg = 14.0        # Table III's largest opening: the frame error shows most here
 """
+
+
+def placed_subject(seed: int, folder: Path):
+    """The virtual rig's truth for subject `seed` (its default 1.5 mm placement error per axis,
+    head motion on), without rendering: (SessionTruth, the digitised marker set as the pipeline
+    reads a session's markers.toml)."""
+    path = folder / f"subject_{seed}.toml"
+    path.write_text(SUBJECT.format(seed=seed))
+    spec, ms_path = load_subject(path)
+    truth = plan_session(spec, load_marker_set(ms_path)).truth
+    digitised = parse_marker_set(marker_set_toml(truth.digitised), f"{spec.subject}/markers.toml")
+    return truth, digitised
 
 
 def _deg_mm(v: np.ndarray) -> np.ndarray:
@@ -56,15 +68,11 @@ def main(argv: list[str]) -> int:
     rows = {"nominal": [], "digitised": []}
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(first, first + n):
-            path = Path(tmp) / f"s{seed}.toml"
-            path.write_text(SUBJECT.format(seed=seed))
-            spec, ms_path = load_subject(path)
-            truth = plan_session(spec, load_marker_set(ms_path)).truth
+            truth, digitised = placed_subject(seed, Path(tmp))
             m = truth.markers
             rng = np.random.default_rng(seed)
             markers = MarkerTrajectories(m.names, m.time_s, m.positions + rng.normal(0, noise, m.positions.shape),
                                          m.reproj_px, m.n_views, m.rate_hz)
-            digitised = parse_marker_set(marker_set_toml(truth.digitised), "digitised")
             for label, ms in (("nominal", nominal), ("digitised", digitised)):
                 r = process_markers(markers, ms, muscle_set, config, label, (0.0, 0.8), label)
                 err = r.pose_raw - truth.jaw_pose

@@ -7,13 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from capture.markerset import load_marker_set
 from pipeline import anatomy, jaw
-
-
-@pytest.fixture(scope="module")
-def marker_set(data_dir):
-    return load_marker_set(data_dir / "markers.toml")
 
 
 def test_frame_covariance_and_sigma_match_monte_carlo_fits(marker_set):

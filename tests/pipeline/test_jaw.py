@@ -6,15 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from capture.markerset import load_marker_set
 from pipeline import jaw
 from pipeline.errors import InputError
 from tests.pipeline import synthetic
-
-
-@pytest.fixture(scope="module")
-def marker_set(data_dir):
-    return load_marker_set(data_dir / "markers.toml")
 
 
 def _solve(marker_set, s, rest_s=0.45):

@@ -9,7 +9,7 @@ import re
 import numpy as np
 import pytest
 
-from capture.markerset import load_marker_set, marker_set_toml, parse_marker_set
+from capture.markerset import parse_marker_set
 from capture.trajectories import MarkerTrajectories
 from pipeline import cli, filters, muscles, tables, workspace
 from pipeline.errors import InputError
@@ -17,11 +17,6 @@ from pipeline.files import parquet_metadata
 from pipeline.process import OUTPUT_FILES
 from pipeline.process_config import load_processing_config
 from tests.pipeline import synthetic
-
-
-@pytest.fixture(scope="module")
-def marker_set(data_dir):
-    return load_marker_set(data_dir / "markers.toml")
 
 
 @pytest.fixture(scope="module")
@@ -284,36 +279,16 @@ def test_reprocessing_markers_parquet_uses_the_recorded_marker_set(rendered, tmp
 
 # --- over many subjects: random marker placements from the virtual rig, true markers ------------
 
-PLACED_SUBJECT = """
-subject = "P{seed}"
-seed = {seed}
-[session]
-duration_s = 3.0
-[motion]
-rest_s = 0.8
-strokes = ["clench", "grind"]
-period_s = 0.6
-[motion.clench]
-opening_deg = 14.0        # Table III's largest opening: the frame error shows most here
-"""
-
-
 @pytest.fixture(scope="module")
-def placements(tmp_path_factory, marker_set):
+def placements(tmp_path_factory):
     """The virtual rig's truth for 48 subjects (seeds 100..147; default 1.5 mm placement error per
     axis, head motion on), without rendering: (true markers, true jaw pose, digitised marker set)."""
-    from capture.synth.session import plan_session
-    from pipeline.synth_session import load_subject
+    from tests.pipeline.placement_study import placed_subject
 
     folder = tmp_path_factory.mktemp("placements")
     out = []
     for seed in range(100, 148):
-        path = folder / f"subject_{seed}.toml"
-        path.write_text(PLACED_SUBJECT.format(seed=seed))
-        spec, ms_path = load_subject(path)
-        truth = plan_session(spec, load_marker_set(ms_path)).truth
-        # the session's markers.toml as `jawlab synth` writes it, read back as the pipeline reads it
-        digitised = parse_marker_set(marker_set_toml(truth.digitised), f"{spec.subject}/markers.toml")
+        truth, digitised = placed_subject(seed, folder)
         out.append((truth.markers, truth.jaw_pose, digitised))
     return out
 

@@ -15,24 +15,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from replay.control import load_control
-from replay.robot import load_robot
 from replay.scenario import load_scenario, phase_runs
 from replay.simulate import simulate, trajectory_reference
 
 REST, PERIOD, OPENING, CLOSING = 0.6, 0.8, 0.32, 0.28  # s; the pause in occlusion is the rest of a cycle
 CYCLES = 5
 DEPTH = 0.015  # m, the incisor's drop at full opening
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot()
-
-
-@pytest.fixture(scope="module")
-def settings():
-    return load_control()
 
 
 def opening(t: np.ndarray) -> np.ndarray:

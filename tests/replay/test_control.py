@@ -15,11 +15,6 @@ from replay.control import (ForceLoop, ImpedanceParams, PidGains, closure_step, 
 from replay.errors import InputError
 
 
-@pytest.fixture(scope="module")
-def settings():
-    return load_control()
-
-
 def test_paper_numbers_in_the_configuration(settings):
     assert (settings.pid.p, settings.pid.i, settings.pid.d) == (15000.0, 1000.0, 200.0)  # eq. 7
     imp = settings.impedance

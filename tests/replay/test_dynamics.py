@@ -13,14 +13,8 @@ from scipy.spatial.transform import Rotation
 
 from replay import dynamics as dyn
 from replay.kinematics import pose_to_matrix, skew
-from replay.robot import load_robot
 from tests.replay.mujoco_model import MujocoRobot
 from tests.replay.trajectories import chewing
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot()
 
 
 @pytest.fixture(scope="module")

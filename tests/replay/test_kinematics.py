@@ -14,12 +14,6 @@ from scipy.spatial.transform import Rotation
 from replay import kinematics as kin
 from replay.errors import InputError
 from replay.limits import check_limits, joint_angles, require_within_limits
-from replay.robot import load_robot
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot()
 
 
 def workspace_poses(robot, n, seed=0):

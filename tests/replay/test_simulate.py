@@ -12,21 +12,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from replay.control import load_control
 from replay.errors import InputError
-from replay.robot import load_robot
 from replay.scenario import ReferenceMotion, load_scenario
 from replay.simulate import SimulationDiverged, motion_reference, simulate, trajectory_reference
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot()
-
-
-@pytest.fixture(scope="module")
-def settings():
-    return load_control()
 
 
 def scenario(data_dir, name):
