@@ -31,11 +31,10 @@ from capture.trajectories import MarkerTrajectories
 from . import anatomy, filters, gaps, harmonics, jaw, muscles, tables, workspace
 from .errors import InputError
 from .files import parquet_metadata
-from .paths import DATA_DIR
+from .paths import DATA_DIR, DEFAULT_MARKER_SET
 from .process_config import ProcessingConfig, load_processing_config, with_overrides
 from .progress import progress, stage
 
-DEFAULT_MARKER_SET = DATA_DIR / "markers.toml"
 OUTPUT_FILES = ("markers.parquet", "jaw_pose_raw.parquet", "jaw_pose.parquet", "workspace.csv", "muscles.parquet")
 
 

@@ -46,10 +46,9 @@ from capture.markerset import MarkerSet, load_marker_set
 from capture.video import VideoInfo, probe
 
 from .errors import InputError
-from .paths import DATA_DIR
+from .paths import DEFAULT_MARKER_SET
 
 SESSION_FILE = "session.toml"
-DEFAULT_MARKER_SET = DATA_DIR / "markers.toml"
 CAMERAS_FILE = "cameras.toml"
 
 
