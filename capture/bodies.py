@@ -32,19 +32,30 @@ def closest_on_ray(centre: np.ndarray, direction: np.ndarray, point: np.ndarray)
 
 
 def skew(v: np.ndarray) -> np.ndarray:
-    """(n, 3) -> (n, 3, 3) cross-product matrices."""
-    z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], -1), np.stack([v[:, 2], z, -v[:, 0]], -1),
-                     np.stack([-v[:, 1], v[:, 0], z], -1)], axis=1)
+    """(..., 3) -> (..., 3, 3) cross-product matrices [v]x."""
+    v = np.asarray(v)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    o = np.zeros_like(x)
+    return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], axis=-2)
 
 
 def rotation_from_vector(w: np.ndarray) -> np.ndarray:
     """exp([w]x), (3,) -> (3, 3) (Rodrigues)."""
     angle = float(np.linalg.norm(w))
     if angle < 1e-12:
-        return np.eye(3) + skew(w[None])[0]
-    k = skew((w / angle)[None])[0]
+        return np.eye(3) + skew(w)
+    k = skew(w / angle)
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def pose_jacobian(q: np.ndarray) -> np.ndarray:
+    """d p / d (w, v) for markers at q (..., 3) from the rotation centre: [-[q]x, I], (..., 3, 6)."""
+    J = np.zeros(q.shape + (6,))
+    J[..., 0, 1], J[..., 0, 2] = q[..., 2], -q[..., 1]
+    J[..., 1, 0], J[..., 1, 2] = -q[..., 2], q[..., 0]
+    J[..., 2, 0], J[..., 2, 1] = q[..., 1], -q[..., 0]
+    J[..., 0, 3] = J[..., 1, 4] = J[..., 2, 5] = 1.0
+    return J
 
 
 def constraint_count(n_points: int, n_rays: int) -> int:
@@ -65,7 +76,6 @@ def fit_points_and_rays(shape: np.ndarray, R: np.ndarray, t: np.ndarray, points:
     """
     pw = np.asarray(point_weight, dtype=float)
     rw = np.asarray(ray_weight, dtype=float)
-    n = len(shape)
     d = np.where(rw[:, None] > 0, ray_directions, 0.0)
     d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
     # per marker, the weighted metric of its residual: w_p I (point) + w_r (I - d d^T) (ray)
@@ -78,12 +88,8 @@ def fit_points_and_rays(shape: np.ndarray, R: np.ndarray, t: np.ndarray, points:
         p = shape @ R.T + t
         centre = p.mean(axis=0)
         q = p - centre
-        # d p / d (w, v) = [-[q]x, I]; normal equations of sum r^T M r with r = p - target point
-        J = np.zeros((n, 3, 6))
-        J[:, 0, 1], J[:, 0, 2] = q[:, 2], -q[:, 1]
-        J[:, 1, 0], J[:, 1, 2] = -q[:, 2], q[:, 0]
-        J[:, 2, 0], J[:, 2, 1] = q[:, 1], -q[:, 0]
-        J[:, 0, 3] = J[:, 1, 4] = J[:, 2, 5] = 1.0
+        # normal equations of sum r^T M r with r = p - target point
+        J = pose_jacobian(q)                              # (n, 3, 6)
         MJ = metric @ J                                   # (n, 3, 6)
         g = np.einsum("nij,ni->j", MJ, p) - np.einsum("nij,ni->j", J, target)
         H = np.einsum("nki,nkj->ij", J, MJ) + 1e-12 * np.eye(6)
@@ -211,16 +217,6 @@ def _rotations(w: np.ndarray) -> np.ndarray:
     s = np.where(angle > 1e-12, np.sin(angle), angle)[:, None, None]
     c = np.where(angle > 1e-12, 1 - np.cos(angle), 0.0)[:, None, None]
     return np.eye(3) + s * k + c * k @ k
-
-
-def pose_jacobian(q: np.ndarray) -> np.ndarray:
-    """d p / d (w, v) for markers at q (..., 3) from the rotation centre: [-[q]x, I], (..., 3, 6)."""
-    J = np.zeros(q.shape + (6,))
-    J[..., 0, 1], J[..., 0, 2] = q[..., 2], -q[..., 1]
-    J[..., 1, 0], J[..., 1, 2] = -q[..., 2], q[..., 0]
-    J[..., 2, 0], J[..., 2, 1] = q[..., 1], -q[..., 0]
-    J[..., 0, 3] = J[..., 1, 4] = J[..., 2, 5] = 1.0
-    return J
 
 
 def fit_pose_to_views(shape: np.ndarray, R: np.ndarray, t: np.ndarray, metric: np.ndarray,

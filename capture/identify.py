@@ -20,13 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .bodies import skew
 from .camera import Camera, Rig
 from .triangulate import triangulate_normalized
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """(3,) -> (3, 3) cross-product matrix [v]x."""
-    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
 
 
 def fundamental_matrix(cam_a: Camera, cam_b: Camera) -> np.ndarray:
