@@ -208,10 +208,9 @@ def subject_spec(doc: dict, source: str, base_dir: Path | None = None) -> Subjec
 
     render = doc.get("render", {})
     look = Look.from_dict(render)
-    calib = _Reader(doc, source)
-    corners = calib.get("calibration.inner_corners", list, 2).astype(int)
-    board = Board(int(corners[0]), int(corners[1]), calib.positive("calibration.square_mm") * 1e-3,
-                      calib.get("calibration.margin_squares", default=1.0))
+    corners = r.get("calibration.inner_corners", list, 2).astype(int)
+    board = Board(int(corners[0]), int(corners[1]), r.positive("calibration.square_mm") * 1e-3,
+                  r.get("calibration.margin_squares", default=1.0))
     if board.columns < 3 or board.rows < 3 or board.columns == board.rows:
         raise InputError(f"{source}: 'calibration.inner_corners' must be two different counts >= 3 "
                          "(a square board has no unique orientation)")
@@ -238,10 +237,10 @@ def subject_spec(doc: dict, source: str, base_dir: Path | None = None) -> Subjec
         occlusion_s=r.get("render.occlusion_s", list, 2),
         static_reflections=r.get("render.static_reflections", int),
         transient_reflections=r.get("render.transient_reflections", int),
-        board=board, calibration_frames=calib.positive("calibration.frames", int),
-        calibration_rate_hz=calib.positive("calibration.rate_hz"),
-        calibration_hold_frames=calib.get("calibration.hold_frames", int),
-        board_range_m=calib.get("calibration.range_mm", list, 3) * 1e-3,
-        board_tilt_rad=deg(calib.get("calibration.tilt_deg")),
+        board=board, calibration_frames=r.positive("calibration.frames", int),
+        calibration_rate_hz=r.positive("calibration.rate_hz"),
+        calibration_hold_frames=r.get("calibration.hold_frames", int),
+        board_range_m=r.get("calibration.range_mm", list, 3) * 1e-3,
+        board_tilt_rad=deg(r.get("calibration.tilt_deg")),
         source=source,
     )
