@@ -166,14 +166,13 @@ def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> SessionPlan:
     Random streams are split by purpose (placement, motion, occlusions, board, drawing per
     camera, digitising), so a change in how a camera draws does not move the truth.
     """
-    n_cams = len(spec.rig.names)
-    # SeedSequence children do not depend on how many are spawned: the digitising stream,
-    # added last, left every other stream (and so the truth of a seed) as it was.
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(7 + n_cams)]
-    rng_face, rng_head, rng_jaw, rng_occ, rng_board, rng_amp = streams[:6]
-    rng_digitise = streams[6 + n_cams]
     rs = spec.rig
     F, C = spec.n_frames, len(rs.names)
+    # SeedSequence children do not depend on how many are spawned: the digitising stream,
+    # added last, left every other stream (and so the truth of a seed) as it was.
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(7 + C)]
+    rng_face, rng_head, rng_jaw, rng_occ, rng_board, rng_amp = streams[:6]
+    rng_digitise = streams[6 + C]
     time_s = np.arange(F) / spec.rate_hz
 
     # the world: lab frame L = anatomical axes at rest, origin at the markers' centre
@@ -256,7 +255,7 @@ def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> SessionPlan:
         digitised=digitised, meta={"cycles": [(cy.kind, cy.start_s, cy.period_s, cy.side) for cy in jaw.cycles]},
     )
     return SessionPlan(truth, spec, centres_l, shapes_l, radii_l, amp_l, seen, hR[mid] @ face.centre + ht[mid],
-                 hR[mid][0], bR_w, bt_w, streams[6:6 + n_cams])
+                 hR[mid][0], bR_w, bt_w, streams[6:6 + C])
 
 
 def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable | None) -> list[list[float]]:
