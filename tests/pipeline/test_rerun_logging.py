@@ -41,10 +41,12 @@ def _look_at(center, target):
     return R, -R @ center
 
 
-def _encode(path, images):
+def encode_av1(path, images, fps: float = FPS):
+    """RGB images (n, H, W, 3) uint8 as an AV1 mp4, encoded with PyAV (not jawlab's writer)."""
     with av.open(str(path), "w") as c:
-        s = c.add_stream("libsvtav1", rate=int(FPS))
-        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+        s = c.add_stream("libsvtav1", rate=int(fps))
+        s.height, s.width = images[0].shape[:2]
+        s.pix_fmt = "yuv420p"
         for img in images:
             for p in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
                 c.mux(p)
@@ -92,7 +94,7 @@ def session(tmp_path_factory, data_dir):
                     cv2.circle(img, tuple(int(v) for v in pixels[ci, f, m]), 3, (255, 255, 255), -1)
             frames.append(img)
         path = out / f"{cam.name}.mp4"
-        _encode(path, frames)
+        encode_av1(path, frames)
         videos.append(path)
     rng = np.random.default_rng(1)
     markers = MarkerTrajectories(ms.names, t, pos, reproj_px=rng.random((F, 6)) * 0.3,

@@ -21,6 +21,7 @@ import pytest
 import rerun as rr
 
 from pipeline.view import headless_viewer, open_and_wait, software_vulkan
+from tests.pipeline.test_rerun_logging import encode_av1
 
 F, FPS, W, H = 60, 30.0, 320, 240
 
@@ -113,17 +114,13 @@ def screenshots(client, names, timeline: str, seconds: float) -> dict[str, np.nd
 def _structured_video(path: Path) -> None:
     """A gradient background with a bright square that crosses the frame: easy to recognise."""
     yy, xx = np.mgrid[0:H, 0:W]
-    with av.open(str(path), "w") as c:
-        s = c.add_stream("libsvtav1", rate=int(FPS))
-        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
-        for k in range(F):
-            img = np.stack([40 + 100 * xx / W, 40 + 80 * yy / H, np.full_like(xx, 60.0)], -1)
-            x0 = int(10 + (W - 70) * k / (F - 1))
-            img[90:150, x0:x0 + 60] = (250, 240, 80)
-            for p in s.encode(av.VideoFrame.from_ndarray(img.astype(np.uint8), format="rgb24")):
-                c.mux(p)
-        for p in s.encode():
-            c.mux(p)
+    images = []
+    for k in range(F):
+        img = np.stack([40 + 100 * xx / W, 40 + 80 * yy / H, np.full_like(xx, 60.0)], -1)
+        x0 = int(10 + (W - 70) * k / (F - 1))
+        img[90:150, x0:x0 + 60] = (250, 240, 80)
+        images.append(img.astype(np.uint8))
+    encode_av1(path, images, FPS)
 
 
 @pytest.fixture(scope="module")
