@@ -36,13 +36,13 @@ costs (pipeline/anatomy.py).
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from capture.calibration import Board
 from capture.camera import Rig
 from capture.markerset import MarkerSet, load_marker_set
+from capture.tomlfile import read_toml
 from capture.video import VideoInfo, probe
 
 from .errors import InputError
@@ -92,15 +92,6 @@ class Session:
         return self.root / "truth"
 
 
-def _read_toml(path: Path) -> dict:
-    if not path.is_file():
-        raise InputError(f"{path}: no such file (not a session folder?)")
-    try:
-        return tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
-
-
 def _same_rate(a: float, b: float) -> bool:
     return abs(a - b) <= 1e-3 * max(abs(a), abs(b))
 
@@ -144,7 +135,9 @@ def load_session(folder: str | Path, need_videos: bool = True) -> Session:
     path = root / SESSION_FILE
     if not root.is_dir():
         raise InputError(f"{folder}: no such session folder")
-    doc = _read_toml(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file (not a session folder?)")
+    doc = read_toml(path, "session file")
     subject = doc.get("subject")
     if not isinstance(subject, str) or not subject:
         raise InputError(f"{path}: 'subject' must be a non-empty string")

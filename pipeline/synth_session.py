@@ -33,6 +33,7 @@ import pandas as pd
 from capture.markerset import load_marker_set, marker_set_toml
 from capture.synth.session import SessionTruth, render_session
 from capture.synth.subject import SubjectSpec, subject_spec
+from capture.tomlfile import read_toml
 
 from . import tables
 from .errors import InputError
@@ -67,11 +68,8 @@ def load_subject(path: str | Path, defaults: Path = DEFAULTS) -> tuple[SubjectSp
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such subject file")
-    try:
-        doc = tomllib.loads(path.read_text())
-        base = tomllib.loads(defaults.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    doc = read_toml(path, "subject file")
+    base = read_toml(defaults, "virtual rig defaults file")
     merged = _merge(_resolve(base, defaults.parent), _resolve(doc, path.parent))
     spec = subject_spec(merged, str(path))
     return spec, Path(merged["marker_set"])
