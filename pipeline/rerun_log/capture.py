@@ -121,19 +121,6 @@ def log_detections(rec: rr.RecordingStream, camera: str, names: Sequence[str], p
             static=True)
 
 
-def log_unidentified(rec: rr.RecordingStream, camera: str, centres: Sequence[np.ndarray],
-                     frames: np.ndarray, time_s: np.ndarray, root: str = "/") -> None:
-    """Raw blob centres of one camera before identification: one (n_f, 2) array per frame."""
-    counts = np.array([len(c) for c in centres])
-    flat = np.concatenate([np.asarray(c, float).reshape(-1, 2) for c in centres]) if len(centres) else np.zeros((0, 2))
-    rec.send_columns(
-        camera_entity(root, camera) + "/blobs",
-        indexes=capture_indexes(frames, time_s),
-        columns=rr.Points2D.columns(positions=flat, colors=np.tile(rgb((255, 255, 255), 160), (len(flat), 1)),
-                                    radii=np.full(len(flat), 2.0, np.float32)).partition(counts),
-    )
-
-
 def _marker_colors(names: Sequence[str], bodies: Sequence[str] | None) -> np.ndarray:
     if bodies is None:
         return np.array([rgb(c) for c in palette(len(names))])
@@ -168,4 +155,4 @@ def log_markers(rec: rr.RecordingStream, markers: MarkerTrajectories, bodies: Ma
 
 
 __all__ = ["FRAME", "TIME", "camera_entity", "entity", "log_camera", "log_detections", "log_markers",
-           "log_rig", "log_unidentified", "log_video", "log_world"]
+           "log_rig", "log_video", "log_world"]

@@ -47,13 +47,6 @@ class Entity:
             col = col.cast(pa.int64())
         return np.asarray(col.to_numpy(zero_copy_only=False))
 
-    def static_value(self, component: str):
-        """The static value of `component` as Python objects (one row's list of instances)."""
-        if component not in self.static:
-            raise KeyError(f"{self.path} has no static {component}")
-        return self.static[component]
-
-
 def read_rrd(path: str | os.PathLike) -> dict[str, Entity]:
     """Every entity of the (one) recording in `path`, keyed by entity path ("/world/markers")."""
     reader = rrc.RrdReader(str(path))

@@ -16,7 +16,7 @@ Entities (under `root`):
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
@@ -24,7 +24,7 @@ import rerun as rr
 from scipy.spatial.transform import Rotation
 
 from .capture import entity
-from .common import BONE_COLOR, MANDIBLE_COLOR, RAW_ALPHA, SKULL_COLOR, capture_indexes, rgb
+from .common import BONE_COLOR, MANDIBLE_COLOR, RAW_ALPHA, capture_indexes, rgb
 from .meshes import Mesh
 
 TRANSLATION = ("x_mm", "y_mm", "z_mm")
@@ -156,7 +156,3 @@ def workspace_markdown(workspace: pd.DataFrame, paper: pd.DataFrame | None = Non
 def log_text(rec: rr.RecordingStream, path: str, text: str, root: str = "/") -> None:
     """A static markdown note (settings used, warnings) at `path`."""
     rec.log(entity(root, path), rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
-
-
-def body_colors() -> Mapping[str, tuple[int, int, int]]:
-    return {"skull": SKULL_COLOR, "mandible": MANDIBLE_COLOR}

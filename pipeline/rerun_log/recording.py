@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import sys
 import tempfile
 import threading
 import uuid
@@ -95,7 +94,3 @@ def recording(
 def open_hint(path: str | os.PathLike) -> str:
     """The line the commands print after writing a recording."""
     return f"Rerun recording: {path}  (open it with: rerun {path}   or: jawlab view {path})"
-
-
-def print_open_hint(path: str | os.PathLike) -> None:
-    print(open_hint(path), file=sys.stdout, flush=True)
