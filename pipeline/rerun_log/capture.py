@@ -24,7 +24,7 @@ from capture.camera import Camera, Rig
 from capture.trajectories import MarkerTrajectories
 
 from .common import (MANDIBLE_COLOR, SKULL_COLOR, capture_indexes, log_series_style, palette,
-                     ragged, rgb)
+                     ragged, rgb, send_scalars)
 from .recording import FRAME, TIME
 
 
@@ -148,10 +148,10 @@ def log_markers(rec: rr.RecordingStream, markers: MarkerTrajectories, bodies: Ma
     rec.log(entity(root, "world/markers"), rr.Points3D.from_fields(show_labels=True, radii=[0.003]), static=True)
     path = entity(root, "capture/reprojection_error")
     log_series_style(rec, path, markers.names, palette(len(markers.names)))
-    rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=markers.reproj_px.astype(float)))
+    send_scalars(rec, path, indexes, markers.reproj_px)
     path = entity(root, "capture/n_views")
     log_series_style(rec, path, markers.names, palette(len(markers.names)))
-    rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=markers.n_views.astype(float)))
+    send_scalars(rec, path, indexes, markers.n_views)
 
 
 __all__ = ["FRAME", "TIME", "camera_entity", "entity", "log_camera", "log_detections", "log_markers",

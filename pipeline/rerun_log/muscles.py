@@ -16,7 +16,7 @@ import rerun as rr
 
 from ..rigid import apply
 from .capture import entity
-from .common import capture_indexes, diverging_colors, log_series_style, palette
+from .common import capture_indexes, diverging_colors, log_series_style, palette, send_scalars
 
 
 def muscle_endpoints(origins: np.ndarray, insertions: np.ndarray, skull_R: np.ndarray, skull_t: np.ndarray,
@@ -73,7 +73,7 @@ def log_muscle_lengths(rec: rr.RecordingStream, names: Sequence[str], lengths_mm
     colors = palette(len(names))
     for path, values in (("muscles/length", lengths_mm), ("muscles/length_change", change_pct)):
         log_series_style(rec, entity(root, path), names, colors)
-        rec.send_columns(entity(root, path), indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+        send_scalars(rec, entity(root, path), indexes, values)
 
 
 def log_muscles(rec: rr.RecordingStream, names: Sequence[str], endpoints: np.ndarray, lengths_mm: np.ndarray,

@@ -24,7 +24,7 @@ import rerun as rr
 from scipy.spatial.transform import Rotation
 
 from .capture import entity
-from .common import BONE_COLOR, MANDIBLE_COLOR, RAW_ALPHA, capture_indexes, rgb
+from .common import BONE_COLOR, MANDIBLE_COLOR, RAW_ALPHA, capture_indexes, rgb, send_scalars
 from .meshes import Mesh
 
 TRANSLATION = ("x_mm", "y_mm", "z_mm")
@@ -98,8 +98,7 @@ def log_jaw_pose(rec: rr.RecordingStream, raw: pd.DataFrame | None, filtered: pd
             names = [f"{c.split('_')[0]} {kind}" for c in cols]
             rec.log(path, rr.SeriesLines(names=names, colors=[rgb(c, alpha) for c in AXIS_COLORS],
                                          widths=[width] * 3), static=True)
-            rec.send_columns(path, indexes=indexes,
-                             columns=rr.Scalars.columns(scalars=table[list(cols)].to_numpy(dtype=float)))
+            send_scalars(rec, path, indexes, table[list(cols)].to_numpy(dtype=float))
 
 
 def log_reference_point(rec: rr.RecordingStream, reference_point: np.ndarray, jaw_pose: pd.DataFrame,

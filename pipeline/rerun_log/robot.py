@@ -28,7 +28,7 @@ import rerun as rr
 from scipy.spatial.transform import Rotation
 
 from .capture import entity
-from .common import diverging_colors, log_series_style, palette, rgb, sim_indexes
+from .common import diverging_colors, log_series_style, palette, rgb, send_scalars, sim_indexes
 from .recording import TIME
 
 Z_COLORS = ((150, 150, 150), (80, 160, 255), (255, 140, 40))
@@ -142,21 +142,20 @@ def log_robot_run(rec: rr.RecordingStream, run: RobotRun, base_points: np.ndarra
                             labels=["contact point"]), static=True)
     # Time series: every step.
     legs = [f"leg {k + 1}" for k in range(6)]
-    for path, values, names, colors in (
+    series = [
         ("robot/leg_lengths", np.asarray(run.leg_lengths) * 1e3, legs, palette(6)),
         ("robot/leg_forces", forces, legs, palette(6)),
         ("robot/z", np.column_stack([run.reference_z, run.modified_z, run.pose[:, 2]]) * 1e3,
          ["reference z", "modified reference z", "actual z"], Z_COLORS),
         ("robot/force", np.column_stack([run.force_ref, run.force]), ["reference force", "contact force"],
          FORCE_COLORS),
-    ):
-        log_series_style(rec, entity(root, path), names, colors)
-        rec.send_columns(entity(root, path), indexes=indexes(),
-                         columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+    ]
     if run.gain is not None:
-        log_series_style(rec, entity(root, "robot/gain"), ["filter gain G"], [(120, 200, 120)])
-        rec.send_columns(entity(root, "robot/gain"), indexes=indexes(),
-                         columns=rr.Scalars.columns(scalars=np.asarray(run.gain, dtype=np.float64)))
+        series.append(("robot/gain", run.gain, ["filter gain G"], [(120, 200, 120)]))
+    every_step = indexes()
+    for path, values, names, colors in series:
+        log_series_style(rec, entity(root, path), names, colors)
+        send_scalars(rec, entity(root, path), every_step, values)
 
 
 def write_replay_recording(path, run: RobotRun, base_points: np.ndarray, platform_points: np.ndarray,
