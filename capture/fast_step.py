@@ -29,7 +29,7 @@ import numpy as np
 from . import fast_step_kernel as kernel
 from .camera import Rig
 from .jit import use_compiled
-from .triangulate import RigGeometry, linear_points
+from .triangulate import RigGeometry, linear_points, undistort
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,12 @@ class FastStepSetup:
         gate_px, growth, max_gate = self.plan_limits[:3]
         return np.minimum(gate_px + growth * age, max_gate)
 
+    def rescue(self, age: np.ndarray) -> np.ndarray:
+        """(M,) m: how far from its prediction a marker extrapolated for `age` frames may be
+        found again (the innovation, growing with the age up to the rescue radius)."""
+        innovation, growth, radius = self.plan_limits[3:]
+        return np.minimum(innovation + growth * age, radius)
+
 
 def search_windows(setup: FastStepSetup, position: np.ndarray, velocity: np.ndarray, age: np.ndarray,
                    margin_px: float, compiled: bool | None = None
@@ -83,10 +89,9 @@ def search_windows(setup: FastStepSetup, position: np.ndarray, velocity: np.ndar
         kernel.plan_windows(position, velocity, age, setup.R, setup.t, setup.K, setup.dist, setup.focal,
                      setup.plan_limits, float(margin_px), predicted, px, uv, radius)
         return predicted, px, uv, radius
-    innovation, rescue_growth, rescue_radius = setup.plan_limits[3:]
     predicted = position + velocity
     gate = setup.gate(age)
-    rescue = np.minimum(innovation + rescue_growth * age, rescue_radius)
+    rescue = setup.rescue(age)
     px, uv, depth = project_all(setup, predicted)
     with np.errstate(invalid="ignore", divide="ignore"):
         radius = np.maximum(gate, np.where(age > 0, rescue * setup.focal[:, None] / depth, 0.0)) + margin_px
@@ -144,13 +149,9 @@ def fast_step(setup: FastStepSetup, shape_distances: np.ndarray, same_body: np.n
             return labels, new_position, new_velocity
         return None
     factor, floor, max_reprojection, innovation, shape_tol, max_step2, damping = setup.step_limits
-    found = np.isfinite(centres[..., 0])                              # (C, M)
     if shared_blob(centres):
         return None   # one blob in two markers' windows: the assignment decides
-    xn = np.full(centres.shape, np.nan)
-    for c, cam in enumerate(setup.rig):
-        if found[c].any():
-            xn[c, found[c]] = cam.undistort_pixels(centres[c, found[c]])
+    xn = undistort(setup.rig, centres)
     uv = np.einsum("cij,cmj->cmi", setup.K[:, :2, :2], xn) + setup.K[:, None, :2, 2]
     with np.errstate(invalid="ignore"):
         gap = np.sqrt(((uv - projected) ** 2).sum(axis=-1))
@@ -168,21 +169,26 @@ def fast_step(setup: FastStepSetup, shape_distances: np.ndarray, same_body: np.n
         return None
     geo = setup.geometry
     points = linear_points(geo, xn, chosen.astype(float))
-    h = np.einsum("cij,nj->cni", geo.projections[:, :, :3], points) + geo.projections[:, None, :, 3]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        errors = geo.focal[:, None] * np.sqrt(((h[..., :2] / h[..., 2:3] - xn) ** 2).sum(axis=-1))
+    errors = geo.pinhole_errors(points, xn)
+    with np.errstate(invalid="ignore"):
         jump = np.sqrt(((points - predicted) ** 2).sum(axis=1))
-        diff = points[:, None] - points[None]
-        off_shape = np.abs(np.sqrt((diff * diff).sum(axis=-1)) - shape_distances) > shape_tol
     if ((chosen & ~(errors <= max_reprojection)).any()
             or ((age == 0) & trusted & ~(jump <= innovation)).any()
-            or (off_shape & same_body).any()):
+            or (off_shape(points, shape_distances, shape_tol) & same_body).any()):
         return None
     # every marker measured: the general step's update
     step = points - position
     both = trusted & ((step * step).sum(axis=1) < max_step2)
     new_velocity = np.where(both[:, None], step, velocity * damping)
     return np.where(chosen[..., None], centres, np.nan), points, new_velocity
+
+
+def off_shape(points: np.ndarray, shape_distances: np.ndarray, tol: float) -> np.ndarray:
+    """(M, M) whether the distance between markers at points (M, 3) m differs by more than
+    `tol` m from the body's shape, shape_distances (M, M) m (False where a point is NaN)."""
+    with np.errstate(invalid="ignore"):
+        diff = points[:, None] - points[None]
+        return np.abs(np.sqrt((diff * diff).sum(axis=-1)) - shape_distances) > tol
 
 
 def shared_blob(centres: np.ndarray) -> bool:

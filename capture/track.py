@@ -43,11 +43,11 @@ from scipy.optimize import linear_sum_assignment
 
 from .bodies import closest_on_ray, place_body
 from .camera import Rig
-from .fast_step import FastStepSetup, fast_step, search_windows
-from .identify import (candidate_points, epipolar_distances, fundamental_matrix, match_shape,
-                       normalized_projections, pinhole_projections, project_pinhole)
+from .fast_step import FastStepSetup, fast_step, off_shape, search_windows
+from .identify import (candidate_points, epipolar_distances, fundamental_matrix, match_shape, pinhole_projections,
+                       project_pinhole)
 from .markerset import MarkerSet
-from .triangulate import RigGeometry, TriangulateConfig, triangulate, triangulate_normalized
+from .triangulate import TriangulateConfig, triangulate, triangulate_normalized
 
 
 @dataclass(frozen=True)
@@ -135,9 +135,8 @@ class MarkerTracker:
         # pass (the final, batched triangulation reweights)
         self.tri_config = TriangulateConfig(config.max_reprojection_px, 0)
         self._P = pinhole_projections(rig)
-        self._Pn = normalized_projections(rig)
-        self._geometry = RigGeometry.of(rig)
         self._fast = FastStepSetup.of(rig, config, self._innovation, self.tri_config.max_reprojection_px)
+        self._geometry = self._fast.geometry
         self._compiled = compiled
         self._focal = self._fast.focal
         self._F = [[fundamental_matrix(a, b) for b in rig] for a in rig]
@@ -262,10 +261,6 @@ class MarkerTracker:
         self._labels.append(first_labels)
         self._pending.clear()
 
-    def _gate(self, state: _State) -> np.ndarray:
-        cfg = self.config
-        return np.minimum(cfg.gate_px + cfg.gate_growth_px * state.age, cfg.max_gate_px)
-
     def _step_clean(self, centres: np.ndarray, state: _State) -> np.ndarray | None:
         """`_step` for a frame whose detections are one blob (or none) per marker and camera,
         centres (C, M, 2) distorted px (NaN: none), each in its marker's window only; None
@@ -297,7 +292,7 @@ class MarkerTracker:
         n_cams, n_markers = len(self.rig), len(self.marker_set)
         predicted = state.position + state.velocity
         projected = project_pinhole(self._P, predicted)  # (C, M, 2)
-        gate = self._gate(state)
+        gate = self._fast.gate(state.age)
         chosen = np.full((n_cams, n_markers), -1)
         gap = np.full((n_cams, n_markers), np.inf)
         for c in range(n_cams):
@@ -365,8 +360,8 @@ class MarkerTracker:
             for c, m in zip(*np.nonzero(np.isfinite(labels[..., 0]))):
                 taken[c].add(int(chosen[c, m]))
         for m in lonely:
-            radius = min(self._innovation + cfg.rescue_growth_mm * 1e-3 * state.age[m], cfg.rescue_radius_mm * 1e-3)
-            found = self._rescue(views, int(single[m]), int(chosen[single[m], m]), predicted[m], taken, radius)
+            found = self._rescue(views, int(single[m]), int(chosen[single[m], m]), predicted[m], taken,
+                                 float(self._fast.rescue(state.age[m])))
             if found is None:
                 continue
             c2, j, point = found
@@ -405,7 +400,7 @@ class MarkerTracker:
             xn = np.zeros((2, near.size, 2))
             xn[0] = views.xn[c][j]
             xn[1] = views.xn[c2][near]
-            pair = self._Pn[[c, c2]]
+            pair = self._geometry.projections[[c, c2]]
             points = triangulate_normalized(pair, xn, np.ones((2, near.size)), self._focal[[c, c2]], 1)
             dist = np.linalg.norm(points - predicted, axis=1)
             k = int(np.nanargmin(np.where(np.isfinite(dist), dist, np.inf)))
@@ -418,18 +413,15 @@ class MarkerTracker:
         reconstructed markers disagree with the body's measured shape (a wrong label)."""
         assert self._shape is not None
         ok = np.ones(len(points), dtype=bool)
-        tol = self.config.shape_tol_mm * 1e-3
-        with np.errstate(invalid="ignore"):
-            diff = points[:, None] - points[None]
-            off_shape = np.abs(np.sqrt((diff * diff).sum(axis=-1)) - self._shape_distances) > tol
-        off_shape &= self._same_body & full[:, None] & full[None, :]
-        if not off_shape.any():
+        mismatch = off_shape(points, self._shape_distances, self.config.shape_tol_mm * 1e-3)
+        mismatch &= self._same_body & full[:, None] & full[None, :]
+        if not mismatch.any():
             return ok
         for idx in self._bodies:
             seen = idx[full[idx]]
             if len(seen) < 2:
                 continue
-            bad = off_shape[np.ix_(seen, seen)]
+            bad = mismatch[np.ix_(seen, seen)]
             if not bad.any():
                 continue
             if len(seen) == 2:
