@@ -13,8 +13,8 @@ In task space (twist t = [v, w] of the platform origin, base frame) the equation
 with J the inverse Jacobian (eq. 4), f the six leg forces (positive extends the leg) and
 `wrench` [force, moment about the platform origin] applied on the platform, base frame.
 (The paper's eq. 6 puts everything on one side, M q'' + C q' + G + w + f = 0, with its own
-signs for w and f.) `mass_matrix` is M, `bias_forces` is c, `gravity_forces` its gravity
-part; `inverse_dynamics` gives f, `forward_dynamics` gives t'.
+signs for w and f.) `mass_matrix` is M, `bias_forces` is c; `inverse_dynamics` gives f,
+`forward_dynamics` gives t'.
 Every function is vectorised over N samples: p (N, 3) m, R (N, 3, 3), twist and
 twist_dot (N, 6) in m/s, rad/s, m/s^2, rad/s^2; forces in N, moments in N m. The two
 `_one` functions at the end are M and c for one state on Python floats, for the closed
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import cross, skew
+from .kinematics import cross, inverse_jacobian, skew
 from .robot import Robot
 
 
@@ -108,17 +108,11 @@ def _wrench_on_twist(r: np.ndarray, force: np.ndarray, moment: np.ndarray | None
     return np.concatenate([force, torque], axis=-1)
 
 
-def generalized_inertia_forces(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray,
-                               twist_dot: np.ndarray) -> np.ndarray:
-    """(N, 6) M t' + c: the virtual-work sum over all bodies of J_k^T (inertial minus gravity
-    forces), i.e. the generalized force the legs and the wrench must supply together."""
-    p, R, (twist, twist_dot) = _as_arrays(p, R, twist, twist_dot)
-    return _generalized_forces(robot, p, R, twist, twist_dot)[0]
-
-
 def _generalized_forces(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray,
                         twist_dot: np.ndarray) -> tuple[np.ndarray, LegMotion]:
-    """generalized_inertia_forces on arrays already shaped, with the leg motion it used."""
+    """(N, 6) M t' + c: the virtual-work sum over all bodies of J_k^T (inertial minus gravity
+    forces), i.e. the generalized force the legs and the wrench must supply together; with
+    the leg motion it used. Arrays already shaped (_as_arrays)."""
     g = robot.gravity
     legs = leg_motion(robot, p, R, twist, twist_dot)
     n, q = legs.n, legs.lengths[..., None]
@@ -182,22 +176,7 @@ def mass_matrix(robot: Robot, p: np.ndarray, R: np.ndarray) -> np.ndarray:
 def bias_forces(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray) -> np.ndarray:
     """(N, 6) c(X, t): Coriolis, centrifugal and gravity terms of the task-space equations."""
     p, R, (twist,) = _as_arrays(p, R, twist)
-    return generalized_inertia_forces(robot, p, R, twist, np.zeros_like(twist))
-
-
-def gravity_forces(robot: Robot, p: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """(N, 6) G(X): the gravity part of c (the generalized force that holds the robot still)."""
-    p, R, _ = _as_arrays(p, R)
-    zero = np.zeros((len(p), 6))
-    return generalized_inertia_forces(robot, p, R, zero, zero)
-
-
-def _leg_force_map(robot: Robot, p: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """(N, 6, 6) J^T: leg forces to the generalized force on the platform."""
-    r = np.einsum("nij,kj->nki", R, robot.platform_points)
-    legs = p[:, None, :] + r - robot.base_points
-    n = legs / np.linalg.norm(legs, axis=-1, keepdims=True)
-    return np.swapaxes(np.concatenate([n, cross(r, n)], axis=-1), -1, -2)
+    return _generalized_forces(robot, p, R, twist, np.zeros_like(twist))[0]
 
 
 def inverse_dynamics(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray, twist_dot: np.ndarray,
@@ -216,7 +195,8 @@ def forward_dynamics(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarr
                      wrench: np.ndarray | None = None) -> np.ndarray:
     """(N, 6) twist_dot [v', w'] of the platform under (N, 6) leg forces and the external wrench."""
     p, R, (twist, leg_forces) = _as_arrays(p, R, twist, leg_forces)
-    rhs = np.einsum("nij,nj->ni", _leg_force_map(robot, p, R), leg_forces) - bias_forces(robot, p, R, twist)
+    # J^T f: the leg forces' generalized force on the platform (J the inverse Jacobian, eq. 4)
+    rhs = np.einsum("nji,nj->ni", inverse_jacobian(robot, p, R), leg_forces) - bias_forces(robot, p, R, twist)
     if wrench is not None:
         rhs = rhs + np.broadcast_to(np.reshape(wrench, (-1, 6)), rhs.shape)
     return np.linalg.solve(mass_matrix(robot, p, R), rhs[..., None])[..., 0]
