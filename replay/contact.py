@@ -36,11 +36,6 @@ class Surface:
             raise ValueError(f"surface stiffness must be positive, got {self.stiffness}")
 
 
-def contact_points(surface: Surface, p: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """(N, 3) contact points in the base frame for platform poses p (N, 3), R (N, 3, 3), m."""
-    return np.reshape(p, (-1, 3)) + np.reshape(R, (-1, 3, 3)) @ surface.point
-
-
 def penetration(surface: Surface, z: np.ndarray) -> np.ndarray:
     """Signed depth (m) of contact-point heights z past the surface; > 0 in contact."""
     return surface.side * (np.asarray(z, dtype=float) - surface.z)

@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import Section, read_toml
-from .fuzzy import FuzzySystem, FuzzyVariable, check_variable, evaluate, evaluate_batch, snap_to_grid
+from .fuzzy import FuzzySystem, FuzzyVariable, check_variable, evaluate, snap_to_grid
 
 #: The controller settings shipped with jawlab.
 DEFAULT_CONTROL = Path(__file__).resolve().parent.parent / "data" / "control.toml"
@@ -199,15 +199,6 @@ def gain_rate(system: FuzzySystem, force_ref: float, error: float, rate: float) 
     e = error / (system.error.scale * force_ref)
     r = rate / (system.rate.scale * force_ref)
     return system.gain.scale * evaluate(system, e, r)
-
-
-def gain_rate_batch(system: FuzzySystem, force_ref: np.ndarray, error: np.ndarray,
-                    rate: np.ndarray) -> np.ndarray:
-    """dG/dt (N,) for N samples; same as `gain_rate`."""
-    force_ref = np.asarray(force_ref, dtype=float)
-    e = np.asarray(error, dtype=float) / (system.error.scale * force_ref)
-    r = np.asarray(rate, dtype=float) / (system.rate.scale * force_ref)
-    return system.gain.scale * evaluate_batch(system, e, r)
 
 
 def rate_filter_step(rate: float | np.ndarray, force: float | np.ndarray, force_prev: float | np.ndarray,

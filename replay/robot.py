@@ -84,10 +84,6 @@ class Robot:
         """(6,) leg lengths at the home pose, m."""
         return np.linalg.norm(self.home_position + self.platform_points - self.base_points, axis=1)
 
-    @property
-    def leg_mass(self) -> float:
-        return self.cylinder_mass + self.piston_mass
-
 
 def joint_circle(radius: float, angles: np.ndarray) -> np.ndarray:
     """(6, 3) points on a circle of `radius` (m) in the z = 0 plane at `angles` (rad) from x."""
