@@ -16,7 +16,7 @@ import rerun as rr
 
 from ..rigid import apply
 from .capture import entity
-from .common import capture_indexes, diverging_colors, log_series_style, palette, send_scalars
+from .common import capture_indexes, diverging_colors, log_series_style, palette, ragged, send_scalars
 
 
 def muscle_endpoints(origins: np.ndarray, insertions: np.ndarray, skull_R: np.ndarray, skull_t: np.ndarray,
@@ -49,10 +49,9 @@ def log_muscle_lines(rec: rr.RecordingStream, names: Sequence[str], endpoints: n
     indexes = capture_indexes(frames, time_s)
     endpoints = np.asarray(endpoints, dtype=float)
     valid = np.isfinite(endpoints).all(axis=(2, 3))
-    rows, inst = np.nonzero(valid)
-    counts = valid.sum(axis=1)
+    strips, inst, counts = ragged(endpoints, valid)
     whole = bool(np.isin(counts, (0, len(names))).all())
-    columns = dict(strips=endpoints[rows, inst], colors=diverging_colors(change_pct[rows, inst], scale))
+    columns = dict(strips=strips, colors=diverging_colors(change_pct[valid], scale))
     if not whole:  # some frames lack some lines: the labels must follow the instances
         columns["labels"] = np.asarray(names, dtype=object)[inst]
     rec.send_columns(entity(root, "world/muscles"), indexes=indexes,
@@ -68,7 +67,8 @@ def log_muscle_lengths(rec: rr.RecordingStream, names: Sequence[str], lengths_mm
                        frames: np.ndarray, time_s: np.ndarray, root: str = "/") -> None:
     """K muscles' lengths (F, K) mm over time, and their change in percent of the rest length."""
     lengths_mm = np.asarray(lengths_mm, dtype=float)
-    change_pct = 100.0 * (lengths_mm - _rest(lengths_mm)) / _rest(lengths_mm)
+    rest_mm = _rest(lengths_mm)
+    change_pct = 100.0 * (lengths_mm - rest_mm) / rest_mm
     indexes = capture_indexes(frames, time_s)
     colors = palette(len(names))
     for path, values in (("muscles/length", lengths_mm), ("muscles/length_change", change_pct)):
