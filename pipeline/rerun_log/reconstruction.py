@@ -68,6 +68,11 @@ def log_meshes(rec: rr.RecordingStream, body: str, meshes: Sequence[Mesh], root:
     the body has a pose, translucent red where it has none (drawn at its last pose). Only
     the frames where it changes get a row.
     """
+    if valid is not None:  # the same colour rows for each of the body's meshes
+        valid = np.asarray(valid, dtype=bool)
+        change = np.flatnonzero(np.r_[True, valid[1:] != valid[:-1]])
+        colors = np.array([rgb(color, 255) if valid[k] else rgb(LOST_COLOR, LOST_ALPHA) for k in change])
+        indexes = capture_indexes(np.asarray(frames)[change], np.asarray(time_s)[change])
     for mesh in meshes:
         path = entity(root, "world", body, "mesh", mesh.name.removesuffix(".obj"))
         rec.log(path, rr.Mesh3D(vertex_positions=mesh.vertices.astype(np.float32),
@@ -75,12 +80,8 @@ def log_meshes(rec: rr.RecordingStream, body: str, meshes: Sequence[Mesh], root:
                                 vertex_normals=mesh.vertex_normals().astype(np.float32)), static=True)
         if valid is None:
             rec.log(path, rr.Mesh3D.from_fields(albedo_factor=rgb(color, 255)), static=True)
-            continue
-        valid = np.asarray(valid, dtype=bool)
-        change = np.flatnonzero(np.r_[True, valid[1:] != valid[:-1]])
-        colors = np.array([rgb(color, 255) if valid[k] else rgb(LOST_COLOR, LOST_ALPHA) for k in change])
-        rec.send_columns(path, indexes=capture_indexes(np.asarray(frames)[change], np.asarray(time_s)[change]),
-                         columns=rr.Mesh3D.columns(albedo_factor=colors))
+        else:
+            rec.send_columns(path, indexes=indexes, columns=rr.Mesh3D.columns(albedo_factor=colors))
 
 
 def log_jaw_pose(rec: rr.RecordingStream, raw: pd.DataFrame | None, filtered: pd.DataFrame | None,

@@ -100,6 +100,7 @@ def log_robot_run(rec: rr.RecordingStream, run: RobotRun, base_points: np.ndarra
     replays (a jaw trajectory that starts at that capture time).
     """
     t = np.asarray(run.time_s, dtype=float)
+    legs = [f"leg {k + 1}" for k in range(6)]
 
     def indexes(sel=slice(None)):
         idx = sim_indexes(t[sel])
@@ -112,22 +113,23 @@ def log_robot_run(rec: rr.RecordingStream, run: RobotRun, base_points: np.ndarra
     dt = float(np.median(np.diff(t))) if len(t) > 1 else display_dt
     stride = max(1, int(round(display_dt / dt))) if dt > 0 else 1
     sel = slice(None, None, stride)
+    shown = indexes(sel)
     pose = np.asarray(run.pose, dtype=float)[sel]
-    R = Rotation.from_euler("xyz", pose[:, 3:]).as_matrix()
-    rec.send_columns(entity(root, "robot/platform"), indexes=indexes(sel),
-                     columns=rr.Transform3D.columns(translation=pose[:, :3],
-                                                    quaternion=Rotation.from_matrix(R).as_quat()))
+    rotation = Rotation.from_euler("xyz", pose[:, 3:])
+    R = rotation.as_matrix()
+    rec.send_columns(entity(root, "robot/platform"), indexes=shown,
+                     columns=rr.Transform3D.columns(translation=pose[:, :3], quaternion=rotation.as_quat()))
     top = np.einsum("nij,kj->nki", R, platform_points) + pose[:, None, :3]
     n = len(pose)
     strips = np.stack([np.broadcast_to(base_points, top.shape), top], axis=2)  # (n, 6, 2, 3)
     forces = np.asarray(run.leg_forces, dtype=float)
     scale = float(np.nanmax(np.abs(forces))) if np.isfinite(forces).any() else 1.0
-    rec.send_columns(entity(root, "robot/legs"), indexes=indexes(sel),
+    rec.send_columns(entity(root, "robot/legs"), indexes=shown,
                      columns=rr.LineStrips3D.columns(
                          strips=strips.reshape(n * 6, 2, 3),
                          colors=diverging_colors(forces[sel], scale).reshape(n * 6, 4),
                          radii=np.full(n * 6, 0.003, np.float32),
-                         labels=np.tile([f"leg {k + 1}" for k in range(6)], n).astype(object),
+                         labels=np.tile(legs, n).astype(object),
                      ).partition([6] * n))
     rec.log(entity(root, "robot/legs"), rr.LineStrips3D.from_fields(show_labels=False), static=True)
     if run.contact_z is not None:
@@ -141,7 +143,6 @@ def log_robot_run(rec: rr.RecordingStream, run: RobotRun, base_points: np.ndarra
                 rr.Points3D([run.contact_point], colors=[rgb((200, 120, 255))], radii=[0.004],
                             labels=["contact point"]), static=True)
     # Time series: every step.
-    legs = [f"leg {k + 1}" for k in range(6)]
     series = [
         ("robot/leg_lengths", np.asarray(run.leg_lengths) * 1e3, legs, palette(6)),
         ("robot/leg_forces", forces, legs, palette(6)),
