@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage, signal
 
+from .gaps import gap_runs
+
 
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     """Centred moving average of `window` samples along axis 0 (the paper's smoothing).
@@ -89,9 +91,7 @@ def butterworth(x: np.ndarray, cutoff_hz: float, rate_hz: float, order: int = 4)
     default_pad = 3 * (2 * len(sos) + 1)
     for j in range(flat.shape[1]):
         col = flat[:, j]
-        finite = np.isfinite(col)
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], finite.astype(int), [0]])))
-        for start, stop in zip(edges[::2], edges[1::2]):
+        for start, stop in gap_runs(np.isfinite(col)):
             run = col[start:stop]
             if run.size < 2:
                 out[start:stop, j] = run
@@ -107,24 +107,35 @@ def butterworth_response(frequency_hz: np.ndarray, cutoff_hz: float, rate_hz: fl
     return np.abs(h) ** 2
 
 
-def cycle_onsets(opening: np.ndarray, threshold: float = 0.1) -> np.ndarray:
-    """Frame indices where a cyclic opening signal (N,) rises above `threshold` of its range.
+def opening_above(opening: np.ndarray, threshold: float = 0.1) -> np.ndarray:
+    """(N,) True where a cyclic opening signal (N,) lies above `threshold` of its range.
 
     The range is the 1st to 99th percentile (robust to a stray sample); NaN samples are
     bridged linearly for this purpose (a marker lost at every full opening still leaves
-    each cycle's rise). Empty when the signal does not move.
+    each cycle's rise). All False when the signal does not move (or has fewer than four
+    samples).
     """
     o = np.asarray(opening, dtype=float)
     seen = np.isfinite(o)
     if seen.sum() < 4:
-        return np.zeros(0, dtype=int)
+        return np.zeros(o.size, dtype=bool)
     frames = np.arange(o.size)
     o = np.interp(frames, frames[seen], o[seen])
     lo, hi = np.percentile(o, [1, 99])
     if not hi > lo:
-        return np.zeros(0, dtype=int)
-    above = o > lo + threshold * (hi - lo)
+        return np.zeros(o.size, dtype=bool)
+    return o > lo + threshold * (hi - lo)
+
+
+def onsets(above: np.ndarray) -> np.ndarray:
+    """Frame indices where a (N,) mask turns True (not frame 0)."""
     return (np.flatnonzero(above[1:] & ~above[:-1]) + 1).astype(int)
+
+
+def cycle_onsets(opening: np.ndarray, threshold: float = 0.1) -> np.ndarray:
+    """Frame indices where a cyclic opening signal (N,) rises above `threshold` of its
+    range (`opening_above`). Empty when the signal does not move."""
+    return onsets(opening_above(opening, threshold))
 
 
 def chewing_frequency(opening: np.ndarray, rate_hz: float, band_hz: tuple[float, float] = (0.3, 5.0),

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import filters
+from .gaps import gap_runs
 
 
 @dataclass(frozen=True)
@@ -87,25 +88,19 @@ def cycle_bounds(opening: np.ndarray, threshold: float = 0.1) -> np.ndarray:
 
     opening: (F,) how far the mouth is open (e.g. the incisor's downward displacement).
     A cycle begins where the opening rises above `threshold` of its range
-    (filters.cycle_onsets); the cut is moved back into the pause before it, by half the
+    (filters.opening_above); the cut is moved back into the pause before it, by half the
     median pause of the record, so each cycle starts and ends at rest (its periodic
     extension is smooth). The last cycle ends one median period after its cut.
     """
-    from .gaps import gap_runs
-
-    onsets = filters.cycle_onsets(opening, threshold)
+    above = filters.opening_above(opening, threshold)
+    onsets = filters.onsets(above)
     if onsets.size == 0:
         return np.zeros(0, dtype=int)
-    o = np.asarray(opening, dtype=float)
-    seen = np.isfinite(o)
-    o = np.interp(np.arange(o.size), np.flatnonzero(seen), o[seen])
-    lo, hi = np.percentile(o, [1, 99])
-    above = o > lo + threshold * (hi - lo)
     below = {stop: start for start, stop in gap_runs(~above)}
     leads = [(k - below[k]) // 2 for k in onsets[1:] if k in below]
     cuts = onsets - (int(np.median(leads)) if leads else 0)
-    period = int(np.median(np.diff(cuts))) if cuts.size > 1 else o.size - cuts[0]
-    return np.r_[cuts, min(o.size, cuts[-1] + period)].astype(int)
+    period = int(np.median(np.diff(cuts))) if cuts.size > 1 else above.size - cuts[0]
+    return np.r_[cuts, min(above.size, cuts[-1] + period)].astype(int)
 
 
 @dataclass(frozen=True)

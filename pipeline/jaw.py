@@ -52,6 +52,7 @@ from capture.markerset import MarkerSet
 
 from . import rigid
 from .errors import InputError
+from .gaps import gap_runs
 
 #: The convention, as written into the output files' metadata.
 CONVENTION = (
@@ -248,7 +249,5 @@ def pose_to_transform(pose: np.ndarray, reference_point: np.ndarray) -> tuple[np
 
 def missing_stretches(pose: np.ndarray, time_s: np.ndarray) -> list[tuple[float, float, int]]:
     """Stretches where the pose is NaN: (first time s, last time s, frames)."""
-    from .gaps import gap_runs
-
     bad = np.isnan(np.asarray(pose)).any(axis=1)
     return [(float(time_s[a]), float(time_s[b - 1]), b - a) for a, b in gap_runs(bad)]
