@@ -33,6 +33,11 @@ def check_finite_poses(p: np.ndarray, R: np.ndarray, source: str = "pose") -> No
 def joint_angles(robot: Robot, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, 6) base U-joint and (N, 6) platform S-joint cone angles, rad."""
     _, u = inverse_kinematics(robot, p, R)
+    return _joint_angles(robot, R, u)
+
+
+def _joint_angles(robot: Robot, R: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """joint_angles from the unit leg vectors u (N, 6, 3) of inverse kinematics."""
     cos_base = np.einsum("nki,ki->nk", u, robot.base_neutral_axes)
     u_platform = np.einsum("nji,nkj->nki", np.reshape(R, (-1, 3, 3)), u)  # R^T u: leg in {T}
     cos_platform = np.einsum("nki,ki->nk", u_platform, robot.platform_neutral_axes)
@@ -115,8 +120,8 @@ def check_limits(robot: Robot, p: np.ndarray, R: np.ndarray, source: str = "pose
     Raises InputError (naming `source` and the samples) if a pose has NaN or inf.
     """
     check_finite_poses(p, R, source)
-    lengths, _ = inverse_kinematics(robot, p, R)
-    base, platform = joint_angles(robot, p, R)
+    lengths, u = inverse_kinematics(robot, p, R)
+    base, platform = _joint_angles(robot, R, u)
     margins = np.stack([lengths - robot.stroke_min, robot.stroke_max - lengths,
                         robot.base_joint_max_angle - base, robot.platform_joint_max_angle - platform], axis=-1)
     return LimitCheck(lengths=lengths, base_angles=base, platform_angles=platform, margins=margins)
