@@ -22,7 +22,7 @@ from scipy.optimize import linear_sum_assignment
 
 from .bodies import skew
 from .camera import Camera, Rig
-from .triangulate import triangulate_normalized
+from .triangulate import normalized_projections, triangulate_normalized
 
 
 def fundamental_matrix(cam_a: Camera, cam_b: Camera) -> np.ndarray:
@@ -53,11 +53,6 @@ def epipolar_distances(F: np.ndarray, ua: np.ndarray, ub: np.ndarray) -> np.ndar
 def pinhole_projections(rig: Rig) -> np.ndarray:
     """(C, 3, 4) K [R | t] of every camera (projection to undistorted pixels)."""
     return np.stack([cam.projection_matrix for cam in rig])
-
-
-def normalized_projections(rig: Rig) -> np.ndarray:
-    """(C, 3, 4) [R | t] of every camera (projection to normalised coordinates)."""
-    return np.stack([np.hstack([cam.R, cam.t[:, None]]) for cam in rig])
 
 
 def project_pinhole(projections: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -36,6 +36,7 @@ import numpy as np
 
 from .bodies import fit_pose_to_views, kabsch, mean_shape, pose_jacobian
 from .camera import Rig
+from .triangulate import pixel_focal
 
 
 @dataclass(frozen=True)
@@ -141,8 +142,7 @@ def body_single_views(rig: Rig, pixels: np.ndarray, xn: np.ndarray, positions: n
     start = np.einsum("gij,nj->gni", R0, shape) + t0[:, None]
     near = np.where(tri[todo][..., None], positions[todo][:, idx], start)       # (G, n, 3)
     rng = np.linalg.norm(near[:, None] - centres[None, :, None], axis=-1)       # (G, C, n)
-    focal = np.array([0.5 * (cam.K[0, 0] + cam.K[1, 1]) for cam in rig])
-    weights = np.where(views, (focal[None, :, None] / rng) ** 2, 0.0)
+    weights = np.where(views, (pixel_focal(rig)[None, :, None] / rng) ** 2, 0.0)
     metric, target = view_metrics(centres, directions, weights)
     R, t, H, converged = fit_pose_to_views(shape, R0, t0, metric, target, config.iterations)
 

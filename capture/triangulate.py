@@ -189,6 +189,17 @@ def _rms(errors: np.ndarray, used: np.ndarray) -> np.ndarray:
         return np.sqrt(np.where(used, errors ** 2, 0.0).sum(axis=0) / n)
 
 
+def normalized_projections(rig: Rig) -> np.ndarray:
+    """(C, 3, 4) [R | t] of every camera (projection to normalised coordinates)."""
+    return np.stack([np.hstack([cam.R, cam.t[:, None]]) for cam in rig])
+
+
+def pixel_focal(rig: Rig) -> np.ndarray:
+    """(C,) px: each camera's focal length, the mean of fx and fy (scales normalised
+    coordinates to pixels)."""
+    return np.array([0.5 * (cam.K[0, 0] + cam.K[1, 1]) for cam in rig])
+
+
 @dataclass(frozen=True)
 class RigGeometry:
     """What triangulation needs of a rig, computed once: projections (C, 3, 4) [R | t],
@@ -204,9 +215,9 @@ class RigGeometry:
 
     @classmethod
     def of(cls, rig: Rig) -> "RigGeometry":
-        projections = np.stack([np.hstack([cam.R, cam.t[:, None]]) for cam in rig])
+        projections = normalized_projections(rig)
         basis_t = np.ascontiguousarray(normal_equation_basis(projections).reshape(len(rig) * 4, 9).T)
-        return cls(projections, np.array([0.5 * (cam.K[0, 0] + cam.K[1, 1]) for cam in rig]), basis_t)
+        return cls(projections, pixel_focal(rig), basis_t)
 
     def pinhole_errors(self, points: np.ndarray, xn: np.ndarray) -> np.ndarray:
         """(C, N) distance in (undistorted) pixels between each view's point and the projection."""
