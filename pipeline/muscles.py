@@ -161,9 +161,14 @@ def part_lengths(muscles: MuscleSet, p: np.ndarray, R: np.ndarray) -> np.ndarray
     return leg_lengths(muscles.origins, muscles.insertions, p, R)
 
 
+def combine_parts(muscles: MuscleSet, part_lengths_m: np.ndarray) -> np.ndarray:
+    """(F, K) length of each muscle, m, from its parts' (F, P) (the mean of its parts)."""
+    return part_lengths_m @ muscles.members.T
+
+
 def muscle_lengths(muscles: MuscleSet, p: np.ndarray, R: np.ndarray) -> np.ndarray:
     """(F, K) length of each muscle (the mean of its parts), m."""
-    return part_lengths(muscles, p, R) @ muscles.members.T
+    return combine_parts(muscles, part_lengths(muscles, p, R))
 
 
 def length_changes(names: tuple[str, ...], lengths_m: np.ndarray) -> list[dict]:

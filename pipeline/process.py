@@ -144,8 +144,7 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
     stage(f"{source}: smoothing")
     warnings = []
     # Chewing cycles from the incisor's downward displacement: every stroke opens the mouth.
-    opening = np.where(rest, 0.0, -pose_raw[:, 2])
-    chewing = filters.chewing_frequency(opening[~rest], rate, config.chewing_band_hz, config.cycle_threshold)
+    chewing = filters.chewing_frequency(-pose_raw[~rest, 2], rate, config.chewing_band_hz, config.cycle_threshold)
     pose, description = smooth(pose_raw, rate, config)
     if config.filter_method == "moving_average":
         warning = filters.attenuation_warning(config.window_samples, rate, chewing, config.max_attenuation)
@@ -159,7 +158,7 @@ def process_markers(markers: MarkerTrajectories, marker_set: MarkerSet, muscle_s
     muscle_pose, muscle_source = muscle_pose_of(pose_raw, pose, rate, config)
     Rm, tm = jaw.pose_to_transform(muscle_pose, marker_set.reference_point)
     part_lengths = muscles.part_lengths(muscle_set, tm, Rm)
-    lengths = part_lengths @ muscle_set.members.T
+    lengths = muscles.combine_parts(muscle_set, part_lengths)
     bounds = harmonics.cycle_bounds(np.where(rest, 0.0, -muscle_pose[:, 2]), config.cycle_threshold)
     fits = [harmonics.fit_cycles(time_s, lengths[:, k], bounds, config.harmonics) for k in range(lengths.shape[1])]
     global_fits = [harmonics.fit_harmonics(time_s[~rest], lengths[~rest, k], chewing, config.harmonics)
