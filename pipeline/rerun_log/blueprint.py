@@ -30,8 +30,8 @@ class Eye:
                                  eye_up=self.up)
 
 
-def eye_on_head(skull_R: np.ndarray, skull_t: np.ndarray, target: np.ndarray, distance: float = 0.45) -> Eye:
-    """A view of the head from front-left and a little above, from the skull pose (F, 3, 3), (F, 3)
+def eye_on_head(skull_R: np.ndarray, target: np.ndarray, distance: float = 0.45) -> Eye:
+    """A view of the head from front-left and a little above, from the skull's orientation (F, 3, 3)
     (first valid frame: its x anterior, y left, z up) and a target point (world, m)."""
     ok = np.isfinite(skull_R).all(axis=(1, 2))
     if not ok.any():

@@ -51,7 +51,7 @@ def _first_row(chunk, component: str):
 def copy_recording(rec: rr.RecordingStream, source: str | os.PathLike, root: str, label: str) -> CopiedSession:
     """Re-emit every chunk of `source`'s recording under `root` (its properties excepted)."""
     cameras: list[str] = []
-    skull = markers = None
+    skull_quaternion = markers = None
     chunks = []
     for chunk in rrc.RrdReader(str(source)).stream():
         path = chunk.entity_path
@@ -60,16 +60,16 @@ def copy_recording(rec: rr.RecordingStream, source: str | os.PathLike, root: str
         parts = path.strip("/").split("/")
         if len(parts) == 3 and parts[:2] == ["world", "cameras"] and parts[2] not in cameras:
             cameras.append(parts[2])
-        if path == "/world/skull" and not chunk.is_static and skull is None:
-            skull = (_first_row(chunk, "Transform3D:quaternion"), _first_row(chunk, "Transform3D:translation"))
+        if path == "/world/skull" and not chunk.is_static and skull_quaternion is None:
+            skull_quaternion = _first_row(chunk, "Transform3D:quaternion")
         if path == "/world/markers" and not chunk.is_static and markers is None:
             markers = _first_row(chunk, "Points3D:positions")
         chunks.append(chunk.with_entity_path(entity(root, path)))
     rec.send_chunks(chunks)
     eye = None
-    if skull is not None and skull[0] is not None and markers:
-        R = Rotation.from_quat(np.reshape(skull[0][0], 4)).as_matrix()  # xyzw
-        eye = bp.eye_on_head(R[None], np.reshape(skull[1][0], (1, 3)), np.mean(np.asarray(markers), axis=0))
+    if skull_quaternion is not None and markers:
+        R = Rotation.from_quat(np.reshape(skull_quaternion[0], 4)).as_matrix()  # xyzw
+        eye = bp.eye_on_head(R[None], np.mean(np.asarray(markers), axis=0))
     return CopiedSession(label, root, sorted(cameras), eye)
 
 

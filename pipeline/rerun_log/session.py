@@ -79,7 +79,7 @@ class SessionLog:
     def eye(self) -> bp.Eye:
         seen = self.markers.positions[np.isfinite(self.markers.positions).all(axis=-1)]
         target = seen.mean(axis=0) if len(seen) else np.zeros(3)
-        return bp.eye_on_head(self.skull_R, self.skull_t, target)
+        return bp.eye_on_head(self.skull_R, target)
 
 
 def log_session(rec: rr.RecordingStream, s: SessionLog, root: str = "/") -> None:
@@ -142,10 +142,8 @@ def session_log(result, session=None, pixels: np.ndarray | None = None, name: st
     from .. import tables
 
     ms = result.marker_set
-    rig = getattr(session, "rig", None) if session is not None else None
-    videos = {}
-    if session is not None:
-        videos = dict(getattr(session, "videos", {}) or {})
+    rig = getattr(session, "rig", None)
+    videos = dict(getattr(session, "videos", None) or {})
     return SessionLog(
         name=name or Path(str(result.source)).name,
         markers=result.markers,

@@ -112,7 +112,7 @@ def session(tmp_path_factory, data_dir):
     lengths = np.linalg.norm(i_w - o_w, axis=-1) * 1e3
     frames_idx = np.arange(F)
     path = out / "process.rrd"
-    with recording(path, bp.process_blueprint(rig.names, bp.eye_on_head(Rs, ts, pos[0].mean(axis=0)))) as rec:
+    with recording(path, bp.process_blueprint(rig.names, bp.eye_on_head(Rs, pos[0].mean(axis=0)))) as rec:
         cap.log_world(rec)
         cap.log_rig(rec, rig)
         for ci, cam in enumerate(cams):

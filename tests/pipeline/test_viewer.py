@@ -150,7 +150,7 @@ def small_recording(tmp_path_factory, data_dir):
                         "z_mm": -20 * opening / opening.max(), "rx_deg": 0.0, "ry_deg": np.degrees(opening),
                         "rz_deg": 0.0})
     path = out / "small.rrd"
-    eye = bp.eye_on_head(np.array(Rs), ts, np.array([0.0, 0.0, 0.07]))
+    eye = bp.eye_on_head(np.array(Rs), np.array([0.0, 0.0, 0.07]))
     with recording(path, bp.process_blueprint(["cam0"], eye)) as rec:
         cap.log_world(rec)
         cap.log_camera(rec, cam)
