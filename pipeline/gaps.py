@@ -110,11 +110,12 @@ def rigid_fill_gap(positions: np.ndarray, target: int, donors: Sequence[int], st
     context = max(2 * (stop - start), 20) if context is None else int(context)
     lo, hi = max(start - context, 0), min(stop + context, n)
     window = positions[lo:hi]
-    seen = np.isfinite(window[:, donors]).all(axis=(1, 2)) & np.isfinite(window[:, target]).all(axis=1)
+    donors_seen = np.isfinite(window[:, donors]).all(axis=(1, 2))
+    seen = donors_seen & np.isfinite(window[:, target]).all(axis=1)
     if not seen.any():
         return None
     try:
-        template = rigid.mean_shape(window[:, donors], np.isfinite(window[:, donors]).all(axis=(1, 2)))
+        template = rigid.mean_shape(window[:, donors], donors_seen)
     except ValueError:
         return None
     frames = np.arange(lo, hi)[seen]
