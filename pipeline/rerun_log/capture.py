@@ -96,9 +96,8 @@ def log_video(rec: rr.RecordingStream, camera: str, video: str | Path, frames: n
         frames = np.arange(n)
     if time_s is None:
         time_s = (pts_ns - pts_ns[0]) * 1e-9
-    frames, time_s = np.asarray(frames)[:n], np.asarray(time_s)[:n]
     m = min(n, len(frames))
-    rec.send_columns(path, indexes=capture_indexes(frames[:m], time_s[:m]),
+    rec.send_columns(path, indexes=capture_indexes(np.asarray(frames)[:m], np.asarray(time_s)[:m]),
                      columns=rr.VideoFrameReference.columns_nanos(pts_ns[:m]))
     return m
 

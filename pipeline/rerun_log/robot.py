@@ -22,14 +22,16 @@ viewer need not draw every 0.5 ms step); the time series keep every step.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import rerun as rr
 from scipy.spatial.transform import Rotation
 
+from .blueprint import replay_blueprint
 from .capture import entity
 from .common import diverging_colors, log_series_style, palette, rgb, send_scalars, sim_indexes
-from .recording import TIME
+from .recording import TIME, recording
 
 Z_COLORS = ((150, 150, 150), (80, 160, 255), (255, 140, 40))
 FORCE_COLORS = ((150, 150, 150), (230, 60, 50))
@@ -162,11 +164,6 @@ def log_robot_run(rec: rr.RecordingStream, run: RobotRun, base_points: np.ndarra
 def write_replay_recording(path, run: RobotRun, base_points: np.ndarray, platform_points: np.ndarray,
                            name: str = ""):
     """replay.rrd for one run, complete or absent (see recording.py)."""
-    from pathlib import Path
-
-    from .blueprint import replay_blueprint
-    from .recording import recording
-
     path = Path(path)
     with recording(path, replay_blueprint(), name=f"jawlab replay {name}".strip()) as rec:
         log_robot_run(rec, run, base_points, platform_points)
