@@ -27,6 +27,7 @@ from typing import Any
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from .camera import Rig
@@ -175,8 +176,6 @@ def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, c
     n_frames, rate_hz = _check_videos(paths, rig)
     tracker = MarkerTracker(rig, marker_set, config.track, config.triangulate, rate_hz, compiled)
     times = np.empty(n_frames)
-    import cv2
-
     # OpenCV's own worker threads would wait on cores the decoders hold; detection works
     # on small regions and gains nothing from them
     cv_threads = cv2.getNumThreads()
