@@ -64,11 +64,11 @@ def _session(folder: Path, duration_s: float, seed: int = 11):
 
 def _per_camera_rows(repeats: int, session) -> list[Row]:
     from capture.reconstruct import load_reconstruct_config, per_frame_in_step, track_videos
-    from capture.video import read_frames
+    from capture.video import probe, read_frames
 
     rig, marker_set, paths = session
     config = load_reconstruct_config()
-    n_cams, n_frames = len(paths), sum(1 for _ in read_frames(paths[0]))
+    n_cams, n_frames = len(paths), probe(paths[0]).n_frames
     count = n_cams * n_frames
 
     def decode_threaded():
