@@ -9,17 +9,20 @@ from scipy.spatial.transform import Rotation
 from pipeline import rigid
 
 
-def _random_motion(rng, n_frames):
+def _random_motion(rng, template, n_frames, noise_sd=0.0):
+    """A random rotation and translation per frame and the template they carry, seen with noise."""
     rotation = Rotation.random(n_frames, random_state=rng)
     translation = rng.normal(0, 0.1, (n_frames, 3))
-    return rotation, translation
+    measured = np.einsum("fij,mj->fmi", rotation.as_matrix(), template) + translation[:, None]
+    if noise_sd:
+        measured += rng.normal(0, noise_sd, measured.shape)
+    return rotation, translation, measured
 
 
 def test_recovers_a_known_motion_exactly():
     rng = np.random.default_rng(1)
     template = rng.normal(0, 0.05, (5, 3))
-    rot, trans = _random_motion(rng, 200)
-    measured = np.einsum("fij,mj->fmi", rot.as_matrix(), template) + trans[:, None]
+    rot, trans, measured = _random_motion(rng, template, 200)
     R, t = rigid.kabsch(template, measured)
     assert np.abs(R - rot.as_matrix()).max() < 1e-12
     assert np.abs(t - trans).max() < 1e-12
@@ -29,9 +32,7 @@ def test_recovers_a_known_motion_exactly():
 def test_weighted_fit_matches_scipy_align_vectors_with_noise_and_gaps():
     rng = np.random.default_rng(2)
     template = rng.normal(0, 0.04, (6, 3))
-    rot, trans = _random_motion(rng, 50)
-    measured = np.einsum("fij,mj->fmi", rot.as_matrix(), template) + trans[:, None]
-    measured += rng.normal(0, 1e-3, measured.shape)
+    rot, trans, measured = _random_motion(rng, template, 50, noise_sd=1e-3)
     measured[::3, 2] = np.nan  # a marker missing in every third frame
     weights = rng.uniform(0.2, 2.0, 6)
     R, t = rigid.kabsch(template, measured, weights)
@@ -70,9 +71,7 @@ def test_reflection_is_never_returned():
 def test_mean_shape_recovers_the_template_from_noisy_moving_frames():
     rng = np.random.default_rng(4)
     template = rng.normal(0, 0.04, (4, 3))
-    rot, trans = _random_motion(rng, 400)
-    measured = np.einsum("fij,mj->fmi", rot.as_matrix(), template) + trans[:, None]
-    measured += rng.normal(0, 2e-4, measured.shape)
+    _, _, measured = _random_motion(rng, template, 400, noise_sd=2e-4)
     measured[rng.random((400, 4)) < 0.1] = np.nan
     shape = rigid.mean_shape(measured)
     d_true = np.linalg.norm(template[:, None] - template[None], axis=-1)
