@@ -99,8 +99,6 @@ def test_muscles_follow_the_truth_and_their_harmonic_series_fit(processed, marke
     ok = np.isfinite(lengths).all(axis=1)
     err = lengths[ok] - truth[ok]
     assert np.sqrt(np.mean(err ** 2)) < 0.1e-3 and np.abs(err).max() < 0.5e-3
-    import json
-
     fits = json.loads(parquet_metadata(out / "muscles.parquet")["harmonic_fits"])
     for name in names:
         assert fits[name]["harmonics"] == config.harmonics
@@ -221,8 +219,6 @@ def test_rendered_workspace_matches_the_truths_with_the_same_filter(rendered, co
 
 
 def test_rendered_muscle_harmonic_fits(rendered, config):
-    import json
-
     _, out = rendered
     fits = json.loads(parquet_metadata(out / "muscles.parquet")["harmonic_fits"])
     assert len(fits) == 6
