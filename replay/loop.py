@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from .control import ControlSettings, ForceLoop
+from .control import ControlSettings, ForceLoop, pid_forces
 from .dynamics import bias_forces_one, inverse_dynamics, leg_vector_one, mass_matrix, mass_matrix_one
 from .kinematics import pose_to_matrix
 from .robot import Robot
@@ -134,7 +134,6 @@ def run_one(robot: Robot, settings: ControlSettings, fuzzy: bool, side: float, s
     R = tuple(R0[0].ravel().tolist())
     V = [0.0] * 6
     sigma = ((inverse_dynamics(robot, p0, R0, np.zeros(6), np.zeros(6))[0] / Ig) if Ig > 0 else np.zeros(6)).tolist()
-    refs = [(math.sqrt(q0), q3 / math.sqrt(q0)) for q0, q3 in zip(Q_rows[0][0:6], Q_rows[0][18:24])]  # (l_r, l_r')
     d_now = dd_now = 0.0
     K = None  # the implicit matrix; c0..c5 the bias forces (refreshed on the first step)
 
@@ -231,8 +230,8 @@ def run_one(robot: Robot, settings: ControlSettings, fuzzy: bool, side: float, s
     lengths = np.array(rec_len).reshape(S, 6)
     offset, rate = np.array(rec_d), np.array(rec_dd)
     l_ref, ldot_ref = reference_legs(Q, side * offset, side * rate, offset, rate, lo, hi)
-    forces = (Pg * (l_ref - lengths) + Dg * (ldot_ref - np.array(rec_rate).reshape(S, 6))
-              + Ig * np.array(rec_sigma).reshape(S, 6))
+    forces = pid_forces(pid, l_ref - lengths, ldot_ref - np.array(rec_rate).reshape(S, 6),
+                        np.array(rec_sigma).reshape(S, 6))
     return {"p": np.array(rec_p).reshape(S, 3), "R": np.array(rec_R).reshape(S, 3, 3), "lengths": lengths,
             "forces": forces, "force": np.array(rec_F), "gain": np.array(rec_G), "offset": offset,
             "force_limited": np.array(rec_held), "stroke_limited": np.array(stroke_limited),

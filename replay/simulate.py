@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .control import ControlSettings, ForceLoop
+from .control import ControlSettings, ForceLoop, pid_forces
 from .dynamics import bias_forces, inverse_dynamics
 from .errors import InputError
 from .kinematics import matrix_to_pose, pose_rates_to_twist, pose_to_matrix, skew
@@ -381,7 +381,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
 
         if rk4:
             p, R, V, sigma = _rk4_step(robot, batch, p, R, V, sigma, (l_prev, ldot_prev), (l_ref, ldot_ref),
-                                       dt, Pg, Ig, Dg)
+                                       dt, pid)
             l_prev, ldot_prev = l_ref, ldot_ref
             continue
         # The linearly implicit step (module docstring), the PID evaluated at the end of the
@@ -397,7 +397,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
             c = bias_forces(robot, p, R, V)
         err = l_ref - length
         if explicit:
-            f = Pg * (l_prev - length) + Dg * (ldot_prev - ldot) + Ig * sigma
+            f = pid_forces(pid, l_prev - length, ldot_prev - ldot, sigma)
         else:
             f = Pg * err + Dg * ldot_ref - (Dg + dt * Pg) * ldot + Ig * sigma
         g = (JT @ f[..., None])[..., 0] - c
@@ -416,7 +416,8 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     l_at, ldot_ref_at, ldot_at, sigma_at = (np.stack(x, axis=1) for x in zip(*rec_pid))
     lengths = np.stack(rec_len, axis=1)
     rec = {"p": np.stack(rec_p, axis=1), "R": np.stack(rec_R, axis=1), "lengths": lengths,
-           "forces": Pg * (l_at - lengths) + Dg * (ldot_ref_at - ldot_at) + Ig * sigma_at, "force": np.array(rec_F).T, "gain": np.array(rec_G).T,
+           "forces": pid_forces(pid, l_at - lengths, ldot_ref_at - ldot_at, sigma_at), "force": np.array(rec_F).T,
+           "gain": np.array(rec_G).T,
            "offset": np.array(rec_d).T, "force_limited": np.array(rec_held).T, "stroke_limited": stroke_limited,
            "engaged": np.array(rec_eng).T}
     return rec
@@ -427,7 +428,7 @@ def _rotate(theta: np.ndarray) -> np.ndarray:
     return np.array([rotation_step(x, y, z) for x, y, z in theta.tolist()]).reshape(-1, 3, 3)
 
 
-def _rk4_step(robot, batch, p, R, V, sigma, start, end, dt, Pg, Ig, Dg):
+def _rk4_step(robot, batch, p, R, V, sigma, start, end, dt, pid):
     """One explicit RK4 step of the plant and the PID (continuous within the step: the reference
     legs (lengths, rates) go linearly from `start` to `end`), with M and c of the robot model
     at every stage. R is integrated as a matrix (R' = [w]x R) and re-orthonormalised after."""
@@ -447,7 +448,7 @@ def _rk4_step(robot, batch, p, R, V, sigma, start, end, dt, Pg, Ig, Dg):
         J = np.concatenate([u, np.cross(r, u)], axis=-1)
         ldot = np.einsum("bij,bj->bi", J, V)
         err = l_ref - length
-        f = Pg * err + Dg * (ldot_ref - ldot) + Ig * sigma
+        f = pid_forces(pid, err, ldot_ref - ldot, sigma)
         offset_c = (R @ batch.point[..., None])[..., 0]
         F = batch.stiffness * np.maximum(side * (p[:, 2] + offset_c[:, 2] - batch.surface_z), 0.0)
         w = np.zeros((len(p), 6))
