@@ -53,6 +53,16 @@ class BundleProblem:
         poses = x[self.n_cams * nc:].reshape(-1, 6)
         return cams, poses
 
+    def camera_block(self, K: np.ndarray, dist: np.ndarray, rvec: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """One camera's parameters (n_cam_params,): fx fy cx cy, k1 k2 p1 p2 (k3), rvec, t."""
+        return np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], dist[:self.n_intr - 4], rvec, t])
+
+    def intrinsics(self, cams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Camera blocks (n, n_cam_params) -> fx fy cx cy (n, 4) and k1 k2 p1 p2 k3 (n, 5), k3 = 0 if fixed."""
+        dist = np.zeros((len(cams), 5))
+        dist[:, :self.n_intr - 4] = cams[:, 4:self.n_intr]
+        return cams[:, :4], dist
+
     def residuals(self, x: np.ndarray) -> np.ndarray:
         cams, poses = self.unpack(x)
         Rc = Rotation.from_rotvec(cams[:, self.n_intr:self.n_intr + 3]).as_matrix()
@@ -64,13 +74,8 @@ class BundleProblem:
         Xw = np.einsum("nij,nj->ni", Rb[pi], self.X) + tb[pi]
         Xc = np.einsum("nij,nj->ni", Rc[self.cam], Xw) + tc[self.cam]
         xn = Xc[:, :2] / Xc[:, 2:3]
-        intr = cams[self.cam]
-        d = np.zeros((len(xn), 5))
-        d[:, :4] = intr[:, 4:8]
-        if not self.fix_k3:
-            d[:, 4] = intr[:, 8]
-        xd = _distort(xn, d)
-        uv = xd * intr[:, 0:2] + intr[:, 2:4]
+        focal, dist = self.intrinsics(cams[self.cam])
+        uv = _distort(xn, dist) * focal[:, 0:2] + focal[:, 2:4]
         return (uv - self.uv).ravel()
 
     def jacobian(self, x: np.ndarray, step: float = 1e-7) -> csr_matrix:

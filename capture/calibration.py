@@ -23,6 +23,7 @@ Reprojection RMS, here and in the reports, is sqrt(mean |r|^2) over corners, r t
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -206,12 +207,21 @@ def _rt(rvec, tvec) -> np.ndarray:
     return T
 
 
-def reference_frame(detections: Mapping[str, Mapping[int, np.ndarray]]) -> int:
-    """The first frame in which the most cameras see the board (the world frame's view)."""
-    counts: dict[int, int] = {}
-    for det in detections.values():
-        for f in det:
-            counts[f] = counts.get(f, 0) + 1
+def _rvec_t(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of `_rt`: (4, 4) -> Rodrigues vector (3,), translation (3,)."""
+    return Rotation.from_matrix(T[:3, :3]).as_rotvec(), T[:3, 3]
+
+
+def _view_counts(detections: Mapping[str, Iterable[int]]) -> Counter:
+    """{frame: how many cameras saw the board in it} from each camera's frames."""
+    return Counter(f for frames in detections.values() for f in frames)
+
+
+def reference_frame(detections: Mapping[str, Iterable[int]]) -> int:
+    """The first frame in which the most cameras see the board (the world frame's view).
+
+    detections: per camera, the frames it saw the board in (or {frame: corners})."""
+    counts = _view_counts(detections)
     if not counts:
         raise InputError("no camera found the calibration board in any frame")
     best = max(counts.values())
@@ -255,7 +265,8 @@ def calibrate_rig(detections: Mapping[str, Mapping[int, np.ndarray]], board: Boa
     """
     names = list(detections)
     intr = {n: calibrate_intrinsics(detections[n], board, image_sizes[n], fix_k3, outlier_px, name=n) for n in names}
-    ref = reference_frame({n: {v: None for v in intr[n].views} for n in names})
+    views = {n: intr[n].views for n in names}
+    ref = reference_frame(views)
     # board -> camera per (camera, frame) from each camera's own calibration
     T_cb = {n: {v: _rt(r, t) for v, r, t in zip(intr[n].views, intr[n].rvecs, intr[n].tvecs)} for n in names}
     # chain camera poses from the reference view outwards (breadth first over shared frames)
@@ -299,34 +310,22 @@ def calibrate_rig(detections: Mapping[str, Mapping[int, np.ndarray]], board: Boa
             uv_l.append(detections[n][v][k])
     prob = BundleProblem(len(names), frames, ref, np.concatenate(cam_l), np.concatenate(pose_l),
                     np.concatenate(X_l), np.concatenate(uv_l), fix_k3)
-    x0 = []
-    for n in names:
-        K, d = intr[n].K, intr[n].dist
-        x0 += [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d[:4]] + ([] if fix_k3 else [d[4]])
-        x0 += list(Rotation.from_matrix(T_cw[n][:3, :3]).as_rotvec()) + list(T_cw[n][:3, 3])
-    for f in frames:
-        x0 += list(Rotation.from_matrix(T_wb[f][:3, :3]).as_rotvec()) + list(T_wb[f][:3, 3])
-    x = levenberg_marquardt(prob.residuals, prob.jacobian, np.array(x0))
+    x0 = [prob.camera_block(intr[n].K, intr[n].dist, *_rvec_t(T_cw[n])) for n in names]
+    x0 += [np.concatenate(_rvec_t(T_wb[f])) for f in frames]
+    x = levenberg_marquardt(prob.residuals, prob.jacobian, np.concatenate(x0))
     r = prob.residuals(x).reshape(-1, 2)
     cams_p, poses_p = prob.unpack(x)
+    focal, dists = prob.intrinsics(cams_p)
     cameras, rms = [], {}
     for ci, n in enumerate(names):
-        p = cams_p[ci]
-        K = np.array([[p[0], 0, p[2]], [0, p[1], p[3]], [0, 0, 1.0]])
-        d = np.zeros(5)
-        d[:4] = p[4:8]
-        if not fix_k3:
-            d[4] = p[8]
-        R = Rotation.from_rotvec(p[prob.n_intr:prob.n_intr + 3]).as_matrix()
+        fx, fy, cx, cy = focal[ci]
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        T_cam = _rt(cams_p[ci, prob.n_intr:prob.n_intr + 3], cams_p[ci, prob.n_intr + 3:])
         sel = prob.cam == ci
         rms[n] = float(np.sqrt((r[sel] ** 2).sum(1).mean()))
         w, h = image_sizes[n]
-        cameras.append(Camera(n, w, h, K, d, R, p[prob.n_intr + 3:], rms[n]))
-    counts: dict[int, int] = {}
-    for n in names:
-        for v in intr[n].views:
-            counts[v] = counts.get(v, 0) + 1
+        cameras.append(Camera(n, w, h, K, dists[ci], T_cam[:3, :3], T_cam[:3, 3], rms[n]))
     board_poses = {ref: np.eye(4)} | {f: _rt(poses_p[i, :3], poses_p[i, 3:]) for i, f in enumerate(frames)}
     return RigCalibration(Rig(cameras), ref, rms, {n: intr[n].rms_px for n in names},
                           {n: len(intr[n].views) for n in names}, {n: intr[n].rejected_corners for n in names},
-                          sum(1 for c in counts.values() if c >= 2), board_poses)
+                          sum(1 for c in _view_counts(views).values() if c >= 2), board_poses)
