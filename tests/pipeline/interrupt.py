@@ -6,10 +6,36 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+
+#: What the child runs by default: the jawlab command line on its arguments.
+RUN_CLI = """
+    from pipeline.cli import main
+    sys.exit(main(sys.argv[1:]))
+"""
+
+
+def pause_after(target: str, then: str = RUN_CLI) -> str:
+    """Child code for `interrupt_while_logging`: it runs `then` with the function `target`
+    ("module:function", the run's last logging stage) replaced by one that calls it, prints
+    "logging" and waits a minute: everything is logged, the recording not closed."""
+    module, function = target.split(":")
+    return textwrap.dedent(f"""
+        import importlib, sys, time
+        _module = importlib.import_module("{module}")
+        _logged = _module.{function}
+
+        def _log_then_wait(*args, **kwargs):
+            _logged(*args, **kwargs)
+            print("logging", flush=True)
+            time.sleep(60)
+
+        _module.{function} = _log_then_wait
+    """) + textwrap.dedent(then)
 
 
 @dataclass

@@ -14,7 +14,6 @@ import io
 import re
 import shutil
 import signal
-import textwrap
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -24,7 +23,7 @@ import pytest
 
 from pipeline import cli, demo, tables
 from pipeline.rerun_log.readback import read_rrd, timelines, verify
-from tests.pipeline.interrupt import interrupt_while_logging
+from tests.pipeline.interrupt import interrupt_while_logging, pause_after
 
 pytestmark = pytest.mark.slow  # one demo run, about 25-40 s on 2 cores, shared by all tests here
 
@@ -130,19 +129,9 @@ def test_demo_rrd_robot_replays_the_first_subjects_chewing_in_step(demo_run):
     assert "/workspace/pooled" in e
 
 
-CHILD = textwrap.dedent("""
-    import sys, time
+CHILD = pause_after("pipeline.rerun_log.compose:log_text", """
     from pathlib import Path
-    import pipeline.rerun_log.compose as compose
     from pipeline import demo
-    logged = compose.log_text
-
-    def log_then_wait(*args, **kwargs):  # demo.rrd's last entity is logged, the file not closed
-        logged(*args, **kwargs)
-        print("logging", flush=True)
-        time.sleep(60)
-
-    compose.log_text = log_then_wait
     out = Path(sys.argv[1])
     names = sorted(p.name for p in (out / "processed").iterdir())
     demo._write_demo_rrd(out / "demo.rrd", [(n, out / "processed" / n) for n in names], out / "replay",

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import shutil
 import signal
-import textwrap
 
 import numpy as np
 import pandas as pd
@@ -18,7 +17,7 @@ from capture.trajectories import MarkerTrajectories
 from pipeline import cli, tables
 from pipeline.rerun_log.readback import read_rrd, timelines, verify
 from tests.pipeline import synthetic
-from tests.pipeline.interrupt import interrupt_while_logging
+from tests.pipeline.interrupt import interrupt_while_logging, pause_after
 
 
 
@@ -101,20 +100,7 @@ def test_bones_are_placed_where_the_head_truly_is(processed, written):
     assert np.abs(t - s.skull_t[ok]).max() < 3e-3
 
 
-CHILD = textwrap.dedent("""
-    import sys, time
-    import pipeline.rerun_log.session as session
-    logged = session.log_session
-
-    def log_then_wait(*args, **kwargs):  # the last stage has begun: everything is logged, not closed
-        logged(*args, **kwargs)
-        print("logging", flush=True)
-        time.sleep(60)
-
-    session.log_session = log_then_wait
-    from pipeline.cli import main
-    sys.exit(main(sys.argv[1:]))
-""")
+CHILD = pause_after("pipeline.rerun_log.session:log_session")
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])  # SIGINT: the next test

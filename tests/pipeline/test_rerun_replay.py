@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import io
 import signal
-import textwrap
 from contextlib import redirect_stdout
 
 import numpy as np
@@ -16,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from pipeline import cli
 from pipeline.rerun_log.readback import read_rrd, timelines, verify
-from tests.pipeline.interrupt import interrupt_while_logging
+from tests.pipeline.interrupt import interrupt_while_logging, pause_after
 
 
 
@@ -77,20 +76,7 @@ def test_platform_and_legs_in_3d(replayed, data_dir):
     assert surface == pytest.approx(float(parquet_metadata(out / "replay.parquet")["surface_z_m"]), abs=1e-6)
 
 
-CHILD = textwrap.dedent("""
-    import sys, time
-    import pipeline.rerun_log.robot as robot
-    logged = robot.log_robot_run
-
-    def log_then_wait(*args, **kwargs):  # the last stage has begun: logged, not closed
-        logged(*args, **kwargs)
-        print("logging", flush=True)
-        time.sleep(60)
-
-    robot.log_robot_run = log_then_wait
-    from pipeline.cli import main
-    sys.exit(main(sys.argv[1:]))
-""")
+CHILD = pause_after("pipeline.rerun_log.robot:log_robot_run")
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
