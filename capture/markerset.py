@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .tomlfile import read_toml
 
 BODIES = ("skull", "mandible")
 LAYOUTS = ("nominal", "digitised")
@@ -75,21 +76,20 @@ class MarkerSet:
 
 def load_marker_set(path: str | Path) -> MarkerSet:
     """Read and validate a marker-set TOML file."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    return parse_marker_set(text, str(path))
+    return _marker_set(read_toml(path, "marker-set TOML file"), str(Path(path)))
 
 
 def parse_marker_set(text: str, source: str) -> MarkerSet:
     """Validate marker-set TOML text (the format of data/markers.toml); errors name `source`."""
-    path = source
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+        raise InputError(f"{source}: not valid TOML ({exc})") from None
+    return _marker_set(doc, source)
+
+
+def _marker_set(doc: dict, path: str) -> MarkerSet:
+    """The marker set of a parsed marker-set document; errors name `path`."""
     if doc.get("units", "mm") != "mm" or doc.get("frame", "jaw-model") != "jaw-model":
         raise InputError(f"{path}: positions must be given in mm in the jaw-model frame")
     markers = doc.get("marker")
