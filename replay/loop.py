@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from .control import ControlSettings, ForceLoop, pid_forces
-from .dynamics import bias_forces_one, inverse_dynamics, leg_vector_one, mass_matrix, mass_matrix_one
+from .dynamics import bias_forces_one, inverse_dynamics, leg_vector_one, mass_matrix_one
 from .kinematics import pose_to_matrix
 from .robot import Robot
 
@@ -73,17 +73,6 @@ def rotation_step(x: float, y: float, z: float) -> tuple[float, ...]:
     return (1.0 - kb * (y * y + z * z), kb * x * y - ka * z, kb * x * z + ka * y,
             kb * x * y + ka * z, 1.0 - kb * (x * x + z * z), kb * y * z - ka * x,
             kb * x * z - ka * y, kb * y * z + ka * x, 1.0 - kb * (x * x + y * y))
-
-
-def implicit_matrix(robot: Robot, p: np.ndarray, R: np.ndarray, J: np.ndarray, dt: float, stiff: float,
-                    explicit: bool = False) -> np.ndarray:
-    """K = W^-1 M^-1, W = I + dt M^-1 J^T stiff J (stiff = D + dt P): (B, 6, 6) for states
-    p (B, 3), R (B, 3, 3) and inverse Jacobians J (B, 6, 6); M^-1 alone if `explicit`."""
-    Minv = np.linalg.inv(mass_matrix(robot, p, R))
-    if explicit:
-        return Minv
-    JT = np.swapaxes(J, 1, 2)
-    return np.linalg.inv(np.eye(6) + dt * (Minv @ JT @ (stiff * J))) @ Minv
 
 
 def spd_inverse(A: list[list[float]]) -> list[list[float]]:
@@ -196,7 +185,7 @@ def run_one(robot: Robot, settings: ControlSettings, fuzzy: bool, side: float, s
             if not all(math.isfinite(x) and abs(x) < MAX_SPEED for x in V):
                 raise SimulationDiverged(f"the closed loop diverged at t = {n * dt:.4g} s (step {dt:g} s, "
                                          f"semi-implicit)")
-            # K = W^-1 M^-1 = (M + dt (D + dt P) J^T J)^-1 (implicit_matrix), on floats
+            # K = W^-1 M^-1 = (M + dt (D + dt P) J^T J)^-1 (simulate.implicit_matrix), on floats
             K = spd_inverse(mass_matrix_one(robot, (px, py, pz), R, dt * stiff))
             c0, c1, c2, c3, c4, c5 = bias_forces_one(robot, (px, py, pz), R, V).tolist()
         g0, g1, g2, g3, g4, g5 = -c0, -c1, -c2, -c3, -c4, -c5

@@ -47,11 +47,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .control import ControlSettings, ForceLoop, pid_forces
-from .dynamics import bias_forces, inverse_dynamics
+from .dynamics import bias_forces, inverse_dynamics, mass_matrix
 from .errors import InputError
 from .kinematics import matrix_to_pose, pose_rates_to_twist, pose_to_matrix, skew
 from .limits import require_within_limits
-from .loop import MAX_SPEED, SimulationDiverged, implicit_matrix, reference_leg_terms, rotation_step, run_one
+from .loop import MAX_SPEED, SimulationDiverged, reference_leg_terms, rotation_step, run_one
 from .robot import Robot
 from .scenario import Scenario, contact_metrics, force_metrics, short_closings
 
@@ -421,6 +421,17 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
            "offset": np.array(rec_d).T, "force_limited": np.array(rec_held).T, "stroke_limited": stroke_limited,
            "engaged": np.array(rec_eng).T}
     return rec
+
+
+def implicit_matrix(robot: Robot, p: np.ndarray, R: np.ndarray, J: np.ndarray, dt: float, stiff: float,
+                    explicit: bool = False) -> np.ndarray:
+    """K = W^-1 M^-1, W = I + dt M^-1 J^T stiff J (stiff = D + dt P): (B, 6, 6) for states
+    p (B, 3), R (B, 3, 3) and inverse Jacobians J (B, 6, 6); M^-1 alone if `explicit`."""
+    Minv = np.linalg.inv(mass_matrix(robot, p, R))
+    if explicit:
+        return Minv
+    JT = np.swapaxes(J, 1, 2)
+    return np.linalg.inv(np.eye(6) + dt * (Minv @ JT @ (stiff * J))) @ Minv
 
 
 def _rotate(theta: np.ndarray) -> np.ndarray:
