@@ -43,7 +43,11 @@ class ProcessingConfig:
 
 
 def _get(doc: dict, path: Path, section: str, key: str, kind, default):
-    value = doc.get(section, {}).get(key, default)
+    """doc[section][key] (section dotted for a sub-table, "filter.butterworth"), checked to be `kind`."""
+    table = doc
+    for name in section.split("."):
+        table = table.get(name, {})
+    value = table.get(key, default)
     ok = isinstance(value, kind) and not (kind in ((int, float), int) and isinstance(value, bool))
     if not ok:
         raise InputError(f"{path}: [{section}] {key} = {value!r} is not {kind.__name__ if isinstance(kind, type) else 'a number'}")
@@ -73,7 +77,6 @@ def config_from_doc(doc: dict, path: Path, d: ProcessingConfig | None = None) ->
     """Validate a processing document; keys it lacks take their values from `d` (default: the defaults)."""
     d = d if d is not None else ProcessingConfig()
     num = (int, float)
-    butter = doc.get("filter", {}).get("butterworth", {})
     labels = doc.get("c3d", {}).get("labels", d.c3d_labels)
     if not isinstance(labels, dict) or not all(isinstance(v, str) for v in labels.values()):
         raise InputError(f"{path}: [c3d.labels] must map marker names to C3D labels (strings)")
@@ -93,8 +96,8 @@ def config_from_doc(doc: dict, path: Path, d: ProcessingConfig | None = None) ->
         paper_window_samples=int(_get(doc, path, "filter", "paper_window_samples", int, d.paper_window_samples)),
         max_attenuation=float(_get(doc, path, "filter", "max_attenuation", num, d.max_attenuation)),
         chewing_band_hz=(float(band[0]), float(band[1])),
-        butterworth_cutoff_hz=float(butter.get("cutoff_hz", d.butterworth_cutoff_hz)),
-        butterworth_order=int(butter.get("order", d.butterworth_order)),
+        butterworth_cutoff_hz=float(_get(doc, path, "filter.butterworth", "cutoff_hz", num, d.butterworth_cutoff_hz)),
+        butterworth_order=int(_get(doc, path, "filter.butterworth", "order", int, d.butterworth_order)),
         harmonics=int(_get(doc, path, "muscles", "harmonics", int, d.harmonics)),
         muscle_pose=str(_get(doc, path, "muscles", "pose", str, d.muscle_pose)),
         muscle_lowpass_hz=float(_get(doc, path, "muscles", "lowpass_hz", num, d.muscle_lowpass_hz)),
