@@ -165,17 +165,15 @@ def read_frames(path: str | os.PathLike, color: str = "gray", start: int = 0,
         else:
             stream.codec_context.thread_count = int(threads)
         n_header = int(stream.frames or 0)
-        t0 = None
+        t0 = 0.0 if stream.start_time is None else float(stream.start_time * stream.time_base)
         index = -1
         try:
             for index, frame in enumerate(container.decode(stream)):
                 if stop is not None and index >= stop:
                     return
-                if frame.pts is not None and t0 is None:
-                    t0 = 0.0 if stream.start_time is None else float(stream.start_time * stream.time_base)
                 if index < start:
                     continue
-                time_s = (float(frame.pts * stream.time_base) - (t0 or 0.0)) if frame.pts is not None \
+                time_s = float(frame.pts * stream.time_base) - t0 if frame.pts is not None \
                     else index / float(stream.average_rate)
                 yield Frame(index, time_s, _image(frame, color))
         except av.error.FFmpegError as exc:
