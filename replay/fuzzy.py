@@ -72,9 +72,8 @@ class FuzzySystem:
 
     def __post_init__(self) -> None:
         # Plain-Python copies for the scalar path (attribute lookups on tuples/lists are its cost).
-        object.__setattr__(self, "_grid", self.gain.universe.tolist())
-        object.__setattr__(self, "_scalar", (tuple(self.error.peaks), tuple(self.rate.peaks),
-                                             tuple(self.gain.peaks), self.rules, self._grid, len(self.terms)))
+        object.__setattr__(self, "_scalar", (tuple(self.error.peaks), tuple(self.rate.peaks), tuple(self.gain.peaks),
+                                             self.rules, self.gain.universe.tolist(), len(self.terms)))
         object.__setattr__(self, "_np", _NumpyTables.build(self))
 
 

@@ -180,7 +180,7 @@ def _batch(scenarios: list[Scenario], time: np.ndarray) -> _Batch:
     )
 
 
-def _check(robot: Robot, settings: ControlSettings, scenarios: list[Scenario]) -> None:
+def _check(settings: ControlSettings, scenarios: list[Scenario]) -> None:
     guard = settings.safety.guard_force
     for s in scenarios:
         if s.force_ref >= guard:
@@ -219,7 +219,7 @@ def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list
         references = [references]
     if len({len(r.time) for r in references}) != 1:
         raise ValueError("runs batched together must have the same number of steps")
-    _check(robot, settings, scenarios)
+    _check(settings, scenarios)
     wall0 = _time.perf_counter()
     time = references[0].time
     batch = _batch(scenarios, time)
