@@ -120,8 +120,7 @@ def log_reference_point(rec: rr.RecordingStream, reference_point: np.ndarray, ja
 
 
 def log_workspace(rec: rr.RecordingStream, workspace: pd.DataFrame, reference_point: np.ndarray | None = None,
-                  paper: pd.DataFrame | None = None, title: str = "Workspace", root: str = "/",
-                  table_path: str = "workspace/table") -> None:
+                  title: str = "Workspace", root: str = "/") -> None:
     """The workspace (rows min, max; Table III columns): a box around the reference point's
     translation range in the skull frame (when `reference_point` is given, m) and a table."""
     lo = workspace.loc["min", list(DOF)].to_numpy(dtype=float)
@@ -132,25 +131,17 @@ def log_workspace(rec: rr.RecordingStream, workspace: pd.DataFrame, reference_po
                 rr.Boxes3D(centers=[centre], half_sizes=[0.5 * (hi[:3] - lo[:3]) * 1e-3],
                            colors=[rgb((255, 220, 80), 255)], radii=[0.0003],
                            labels=["workspace"]), static=True)
-    rec.log(entity(root, table_path), rr.TextDocument(workspace_markdown(workspace, paper, title),
-                                                      media_type=rr.MediaType.MARKDOWN), static=True)
+    log_text(rec, "workspace/table", workspace_markdown(workspace, title), root)
 
 
-def workspace_markdown(workspace: pd.DataFrame, paper: pd.DataFrame | None = None, title: str = "Workspace",
-                       notes: Sequence[str] = ()) -> str:
-    """Table III's layout as markdown: one row per DOF, min and max (and the paper's, if given)."""
-    header = "| DOF | min | max |" + (" paper min | paper max |" if paper is not None else "")
-    rule = "| --- | ---: | ---: |" + (" ---: | ---: |" if paper is not None else "")
-    lines = [f"## {title}", "", header, rule]
+def workspace_markdown(workspace: pd.DataFrame, title: str = "Workspace") -> str:
+    """Table III's layout as markdown: one row per DOF, min and max."""
+    lines = [f"## {title}", "", "| DOF | min | max |", "| --- | ---: | ---: |"]
     labels = {"x_mm": "x (mm)", "y_mm": "y (mm)", "z_mm": "z (mm)",
               "rx_deg": "rot x (deg)", "ry_deg": "rot y (deg)", "rz_deg": "rot z (deg)"}
     for col in DOF:
-        row = f"| {labels[col]} | {workspace.loc['min', col]:.1f} | {workspace.loc['max', col]:.1f} |"
-        if paper is not None:
-            row += f" {paper.loc['min', col]:g} | {paper.loc['max', col]:g} |"
-        lines.append(row)
-    lines += [""] + [f"{n}" for n in notes]
-    return "\n".join(lines) + "\n"
+        lines.append(f"| {labels[col]} | {workspace.loc['min', col]:.1f} | {workspace.loc['max', col]:.1f} |")
+    return "\n".join(lines) + "\n\n"
 
 
 def log_text(rec: rr.RecordingStream, path: str, text: str, root: str = "/") -> None:
