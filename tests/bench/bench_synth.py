@@ -76,23 +76,22 @@ def bench(repeats: int) -> list[Row]:
 
         B = spec.calibration_frames
         rows.append(rate_row("board footage render + encode, 1280x720 AV1, one camera",
-                             lambda: synth.render_board_video(plan, 1, tmp / "board.mp4", None), B, "frames/s", repeats))
+                             lambda: synth.render_board_video(plan, 1, tmp / "board1.mp4", None), B, "frames/s", repeats))
 
         for c in range(len(plan.truth.rig)):
-            if c != 1:
+            if c != 1:  # camera 1's footage is the one just timed
                 synth.render_board_video(plan, c, tmp / f"board{c}.mp4", None)
-        import os
-        os.replace(tmp / "board.mp4", tmp / "board1.mp4")
         names = plan.truth.rig.names
         sizes = {c.name: (c.width, c.height) for c in plan.truth.rig}
 
-        def calibrate():
-            dets = {name: find_board_in_frames(read_frames(tmp / f"board{c}.mp4"), spec.board)
+        def detect():
+            return {name: find_board_in_frames(read_frames(tmp / f"board{c}.mp4"), spec.board)
                     for c, name in enumerate(names)}
-            calibrate_rig(dets, spec.board, sizes)
 
-        dets = {name: find_board_in_frames(read_frames(tmp / f"board{c}.mp4"), spec.board)
-                for c, name in enumerate(names)}
+        def calibrate():
+            calibrate_rig(detect(), spec.board, sizes)
+
+        dets = detect()
 
         def zhang_only():
             for name in names:
