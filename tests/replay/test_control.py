@@ -83,13 +83,15 @@ def test_rate_filter_tracks_a_ramp():
     assert rate == pytest.approx(slope, rel=1e-9)
 
 
-def _algebraic_loop(settings, fuzzy, k_e, z_e, z_r, force_ref, seconds=4.0, dt=2e-3, side=1.0, motion=None):
+def _algebraic_loop(settings, fuzzy, k_e, z_e, z_r, force_ref, seconds=4.0, dt=2e-3, side=1.0, motion=None,
+                    with_gain=False):
     """ForceLoop closed around an ideal position loop (the platform is where it is told):
-    F = k_e max(0, s (z_r + s d - z_e)), z_r a ramp from 0 (or motion(t)). Returns the forces."""
+    F = k_e max(0, s (z_r + s d - z_e)), z_r a ramp from 0 (or motion(t)). Returns the forces
+    (and, with_gain, the filter gain G after each step)."""
     loop = ForceLoop(settings, fuzzy, dt, side * z_e)
     zeta_c = side * 0.0  # start: out of contact
     F = 0.0
-    out = []
+    out, gain = [], []
     for n in range(int(seconds / dt)):
         zr = z_r * min(1.0, n * dt / 0.5) if motion is None else motion(n * dt)
         zeta_r = side * zr
@@ -97,7 +99,8 @@ def _algebraic_loop(settings, fuzzy, k_e, z_e, z_r, force_ref, seconds=4.0, dt=2
         zeta_c = zeta_r + d
         F = k_e * max(0.0, zeta_c - side * z_e)
         out.append(F)
-    return np.array(out)
+        gain.append(loop.gain)
+    return (np.array(out), np.array(gain)) if with_gain else np.array(out)
 
 
 @pytest.mark.parametrize("k_e", [700.0, 1000.0, 1300.0])
@@ -170,16 +173,9 @@ def test_a_second_closing_starts_from_the_gain_the_first_found(settings):
         return -0.006 * (1.0 - math.cos(2.0 * math.pi * (t - 1.0) / 0.5))
 
     dt = 2e-3
-    loop = ForceLoop(settings, True, dt, 0.0)
-    F, zeta_c, out, gain = 0.0, 0.0, [], []
-    for n in range(int(1.8 / dt)):
-        zr = jaw(n * dt)
-        d, _, _ = loop.step(F, zeta_c, 5.0, zr, 0.0)
-        zeta_c = zr + d
-        F = 1000.0 * max(0.0, zeta_c)
-        out.append(F)
-        gain.append(loop.gain)
-    F, gain, t = np.array(out), np.array(gain), np.arange(len(out)) * dt
+    F, gain = _algebraic_loop(settings, True, 1000.0, z_e=0.0, z_r=None, force_ref=5.0, seconds=1.8, dt=dt,
+                              motion=jaw, with_gain=True)
+    t = np.arange(len(F)) * dt
     assert abs(F[t < 1.0][-1] - 5.0) < 0.05
     first = t[np.argmax(np.abs(F - 5.0) <= 0.5)]
     opened = (t > 1.15) & (t < 1.35)
