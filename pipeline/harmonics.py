@@ -62,6 +62,7 @@ def fit_harmonics(t: np.ndarray, y: np.ndarray, frequency_hz: float, harmonics: 
         return HarmonicFit(float("nan"), harmonics, float("nan"), np.full(harmonics, np.nan),
                            np.full(harmonics, np.nan), float("nan"))
     f = float(frequency_hz)
+    best = _fit_at(t, y, f, harmonics)
     if refine > 0:
         lo, hi = f * (1 - refine), f * (1 + refine)
         g = (np.sqrt(5) - 1) / 2
@@ -77,9 +78,10 @@ def fit_harmonics(t: np.ndarray, y: np.ndarray, frequency_hz: float, harmonics: 
                 b = lo + g * (hi - lo)
                 rb = _fit_at(t, y, b, harmonics)[1]
         candidate = 0.5 * (lo + hi)
-        if _fit_at(t, y, candidate, harmonics)[1] > _fit_at(t, y, f, harmonics)[1]:
-            f = candidate
-    coef, r2 = _fit_at(t, y, f, harmonics)
+        at_candidate = _fit_at(t, y, candidate, harmonics)
+        if at_candidate[1] > best[1]:
+            f, best = candidate, at_candidate
+    coef, r2 = best
     return HarmonicFit(f, harmonics, float(coef[0]), coef[1:harmonics + 1], coef[harmonics + 1:], float(r2))
 
 
