@@ -23,6 +23,13 @@ def mj(robot):
 
 
 @pytest.fixture(scope="module")
+def massless_legs(robot):
+    """The robot with legs of no mass and no inertia: only the platform moves mass."""
+    return dataclasses.replace(robot, cylinder_mass=0.0, piston_mass=0.0, cylinder_inertia=(0.0, 0.0),
+                               piston_inertia=(0.0, 0.0))
+
+
+@pytest.fixture(scope="module")
 def lopsided(robot):
     """The robot with nothing symmetric left: COM off every axis, a full inertia tensor,
     different leg parts, gravity not along z."""
@@ -35,22 +42,20 @@ def lopsided(robot):
         gravity=np.array([0.8, -1.1, -9.7]))
 
 
-def test_static_home_matches_hand_statics_and_mujoco(robot, mj):
+def test_static_home_matches_hand_statics_and_mujoco(robot, mj, massless_legs):
     home = robot.home_position
     f = dyn.inverse_dynamics(robot, home, np.eye(3), np.zeros(6), np.zeros(6))
     f_mj = mj.inverse_leg_forces(home, np.eye(3), np.zeros(6), np.zeros(6))
     assert np.abs(f - f_mj).max() < 1e-6
     # Massless legs, COM on the axis: by symmetry each leg's vertical component carries 1/6 of the weight.
-    bare = dataclasses.replace(robot, cylinder_mass=0.0, piston_mass=0.0, cylinder_inertia=(0.0, 0.0),
-                               piston_inertia=(0.0, 0.0))
-    f_bare = dyn.inverse_dynamics(bare, home, np.eye(3), np.zeros(6), np.zeros(6))
+    f_bare = dyn.inverse_dynamics(massless_legs, home, np.eye(3), np.zeros(6), np.zeros(6))
     vertical = robot.home_position[2] / robot.home_leg_lengths[0]
     assert np.allclose(f_bare, 0.5 * 9.81 / (6 * vertical), atol=1e-12)
     # The legs' own weight is partly carried at the S-joints: the full robot needs more.
     assert np.all(f > f_bare + 0.2)
 
 
-def test_inverse_dynamics_matches_mujoco_along_chewing(robot, mj):
+def test_inverse_dynamics_matches_mujoco_along_chewing(robot, mj, massless_legs):
     t = np.arange(0.0, 1.2, 0.002)  # 1.2 s at 500 Hz, all six DOF moving
     pose, p, R, twist, twist_dot = chewing(robot, t)
     assert np.all(np.ptp(pose, axis=0) > [0.01, 0.01, 0.02, 0.02, 0.2, 0.01])
@@ -58,9 +63,7 @@ def test_inverse_dynamics_matches_mujoco_along_chewing(robot, mj):
     f_mj = mj.inverse_leg_forces(p, R, twist, twist_dot)
     assert np.abs(f - f_mj).max() < 1e-6
     # The legs' mass and inertia matter far beyond that tolerance (DESIGN.md: ~0.5 N).
-    bare = dataclasses.replace(robot, cylinder_mass=0.0, piston_mass=0.0, cylinder_inertia=(0.0, 0.0),
-                               piston_inertia=(0.0, 0.0))
-    assert np.abs(dyn.inverse_dynamics(bare, p, R, twist, twist_dot) - f_mj).max() > 0.3
+    assert np.abs(dyn.inverse_dynamics(massless_legs, p, R, twist, twist_dot) - f_mj).max() > 0.3
     points = dataclasses.replace(robot, cylinder_inertia=(0.0, 0.0), piston_inertia=(0.0, 0.0))
     assert np.abs(dyn.inverse_dynamics(points, p, R, twist, twist_dot) - f_mj).max() > 1e-3
 
