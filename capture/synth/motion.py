@@ -27,8 +27,10 @@ from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
 from ..errors import InputError
+from ..markerset import jaw_model_to_jawlab
 
-# jaw-model frame (+x left, +y posterior, +z superior) to jawlab (x anterior, y left, z superior)
+# jaw-model frame (+x left, +y posterior, +z superior) to jawlab (x anterior, y left, z superior):
+# markerset.jaw_model_to_jawlab's axes as a matrix, to turn rotations
 _MODEL_TO_JAWLAB = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
@@ -195,9 +197,9 @@ def read_jaw_model_chewing(folder: str | Path) -> tuple[np.ndarray, np.ndarray, 
     Rm = u @ vt
     P = _MODEL_TO_JAWLAB
     R = P @ Rm @ P.T
-    tm = M[:, :3, 3] @ P.T * 1e-3
+    tm = jaw_model_to_jawlab(M[:, :3, 3])
     d_model = np.stack([np.interp(t, inc[:, 0], inc[:, k]) for k in (1, 2, 3)], axis=-1)
-    return t - t[0], R, tm, d_model @ P.T * 1e-3
+    return t - t[0], R, tm, jaw_model_to_jawlab(d_model)
 
 
 def jaw_model_chew(folder: str | Path, cycle_end_s: float, mirror: bool = False) -> JawModelChew:
