@@ -1,10 +1,10 @@
 """Writing a Rerun recording (.rrd) so that it is complete or absent, never truncated.
 
-A recording is written to a hidden temporary file beside its destination through a
-local `rr.RecordingStream` (never the global one) and renamed into place only after
-the stream is closed, which is when Rerun writes the file's footer. An exception,
-Ctrl-C or SIGTERM while logging leaves the destination untouched (an earlier file
-stays as it was) and removes the temporary file. Only SIGKILL can leave the hidden
+A recording is written to a hidden temporary file beside its destination
+(pipeline.files.atomic_path) through a local `rr.RecordingStream` (never the global
+one) and renamed into place only after the stream is closed, which is when Rerun
+writes the file's footer. An exception, Ctrl-C or SIGTERM while logging leaves the
+destination untouched (an earlier file stays as it was) and removes the temporary file. Only SIGKILL can leave the hidden
 `.NAME.*.part` file behind; the destination is still complete or absent.
 """
 
@@ -13,13 +13,13 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import tempfile
 import threading
 import uuid
 from collections.abc import Iterator
-from pathlib import Path
 
 import rerun as rr
+
+from ..files import atomic_path
 
 APPLICATION_ID = "jawlab"
 
@@ -66,15 +66,10 @@ def recording(
     The file appears at `path` only when the block finishes without error, complete with
     its footer. `name` is the recording's name shown in the viewer.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    rec = rr.RecordingStream(application_id, recording_id=str(uuid.uuid4()))
-    closed = False
-    try:
-        with _sigterm_raises():
+    with _sigterm_raises(), atomic_path(path) as tmp:
+        rec = rr.RecordingStream(application_id, recording_id=str(uuid.uuid4()))
+        closed = False
+        try:
             rec.save(tmp, default_blueprint=blueprint)
             if name:
                 rec.send_recording_name(name)
@@ -83,12 +78,10 @@ def recording(
             rec.disconnect()  # writes the footer: only now is the file complete
             closed = True
             os.chmod(tmp, 0o644)
-            os.replace(tmp, path)
-    finally:
-        if not closed:
-            with contextlib.suppress(Exception):
-                rec.disconnect()
-        tmp.unlink(missing_ok=True)
+        finally:
+            if not closed:
+                with contextlib.suppress(Exception):
+                    rec.disconnect()
 
 
 def open_hint(path: str | os.PathLike) -> str:
