@@ -22,6 +22,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import CubicSpline, PchipInterpolator
 
+# Runs of True in a (F,) mask as (start, stop) half-open frame ranges: the robot's phases
+# and the markers' gaps are cut the same way.
+from replay.scenario import phase_runs as gap_runs
+
 from . import rigid
 
 #: How each sample came to be: codes of `GapFill.source`.
@@ -32,13 +36,6 @@ MIN_DONORS = 3
 
 #: Frames each side of a gap whose local positions give the value and slope to bridge it.
 EDGE_FRAMES = 3
-
-
-def gap_runs(missing: np.ndarray) -> list[tuple[int, int]]:
-    """Runs of True in a (F,) mask as (start, stop) half-open frame ranges."""
-    m = np.concatenate([[0], np.asarray(missing, dtype=np.int8), [0]])
-    edges = np.flatnonzero(np.diff(m))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
 
 
 def interpolate_gaps(positions: np.ndarray, max_frames: int, method: str = "cubic") -> np.ndarray:
