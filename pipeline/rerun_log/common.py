@@ -46,11 +46,12 @@ def rgb(color: Sequence[int], alpha: int = 255) -> np.ndarray:
 
 
 def log_series_style(rec: rr.RecordingStream, path: str, names: Sequence[str],
-                     colors: Sequence[Sequence[int]] | None = None, width: float | None = None) -> None:
-    """Static names (and colours) of the k lines of a Scalars entity."""
+                     colors: Sequence[Sequence[int]] | None = None, width: float | None = None,
+                     alpha: int = 255) -> None:
+    """Static names (and colours, opacity `alpha`, line width) of the k lines of a Scalars entity."""
     kwargs = {"names": list(names)}
     if colors is not None:
-        kwargs["colors"] = [rgb(c) for c in colors]
+        kwargs["colors"] = [rgb(c, alpha) for c in colors]
     if width is not None:
         kwargs["widths"] = [width] * len(names)
     rec.log(path, rr.SeriesLines(**kwargs), static=True)

@@ -24,7 +24,7 @@ import rerun as rr
 from scipy.spatial.transform import Rotation
 
 from .capture import entity
-from .common import BONE_COLOR, MANDIBLE_COLOR, RAW_ALPHA, capture_indexes, rgb, send_scalars
+from .common import BONE_COLOR, MANDIBLE_COLOR, RAW_ALPHA, capture_indexes, log_series_style, rgb, send_scalars
 from .meshes import Mesh
 
 TRANSLATION = ("x_mm", "y_mm", "z_mm")
@@ -97,8 +97,7 @@ def log_jaw_pose(rec: rr.RecordingStream, raw: pd.DataFrame | None, filtered: pd
         for group, cols in (("translation", TRANSLATION), ("rotation", ROTATION)):
             path = entity(root, "jaw", group, kind)
             names = [f"{c.split('_')[0]} {kind}" for c in cols]
-            rec.log(path, rr.SeriesLines(names=names, colors=[rgb(c, alpha) for c in AXIS_COLORS],
-                                         widths=[width] * 3), static=True)
+            log_series_style(rec, path, names, AXIS_COLORS, width, alpha)
             send_scalars(rec, path, indexes, table[list(cols)].to_numpy(dtype=float))
 
 
