@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from capture.bundle_adjust import levenberg_marquardt
 from capture.calibration import Board, calibrate_intrinsics, calibrate_rig, find_board, find_board_in_frames
@@ -77,8 +78,6 @@ def test_board_views_are_numbered_alike_in_every_camera(rendered_session, board_
     """Canonical corner order: the board's true pose projects corner k onto detection k in each camera."""
     truth = rendered_session.truth
     board, dets = board_detections
-    from scipy.spatial.transform import Rotation
-
     for cam in truth.rig:
         for frame, corners in list(dets[cam.name].items())[:6]:
             pose = truth.board_poses[frame]
@@ -103,13 +102,11 @@ def test_orientation_survives_a_half_turn_of_the_image(rendered_session, board_d
 
 def _views(rig, board, n=12, seed=0):
     """Exact corner projections (cv2.projectPoints) of n board poses in front of the rig."""
-    from scipy.spatial.transform import Rotation
-
     rng = np.random.default_rng(seed)
     out = {cam.name: {} for cam in rig}
     for f in range(n):
         R = Rotation.from_rotvec(rng.uniform(-0.5, 0.5, 3)).as_matrix()
-        t = np.array([0.0, 0.0, 0.0]) + rng.uniform(-0.05, 0.05, 3)
+        t = rng.uniform(-0.05, 0.05, 3)
         X = board.object_points @ R.T + t
         for cam in rig:
             rv = Rotation.from_matrix(cam.R).as_rotvec()
