@@ -188,10 +188,9 @@ def format_metrics(metrics: dict) -> str:
     if trajectory:
         lines.append("  figures that apply: the contact phases (the trajectory closes onto the surface and opens "
                      "again; the step-response figures of Figs. 12-14 in metrics.json do not describe it)")
-        lines += _contact_lines(metrics)
     else:
         lines += _step_lines(metrics)
-        lines += _contact_lines(metrics)
+    lines += _contact_lines(metrics)
     lines += [
         f"  peak force             {_show(metrics['peak_force_n'], ' N')} (safety maximum "
         f"{metrics['max_contact_force_n']:g} N; held there: {_show(metrics['force_limited'])})",
