@@ -123,7 +123,8 @@ def run(args) -> int:
 
     pooled_csv = out / "workspace.csv"
     table = step("workspace", workspace_report.run, dirs=[d for _, d in processed], out=pooled_csv, paper=True)
-    print("\n" + table.split("\nwritten:")[0].rstrip())
+    table = table.split("\nwritten:")[0].rstrip()  # the table, without the line naming the file
+    print("\n" + table)
 
     replay_dir = out / "replay"
     replayed, trajectory, (t0_s, t1_s) = replay_trajectory(processed, out / "trajectory")
@@ -174,7 +175,7 @@ def replay_trajectory(processed: list[tuple[str, Path]], folder: Path) -> tuple[
 
 def _write_demo_rrd(path: Path, processed: list[tuple[str, Path]], replay_dir: Path, trajectory_dir: Path,
                     workspace_table: str, replayed: str | None = None) -> Path:
-    """demo.rrd from what the steps wrote: each process.rrd, replay.parquet, the pooled table."""
+    """demo.rrd from what the steps wrote: each process.rrd, replay.parquet, the pooled table (text)."""
     import json
 
     import pandas as pd
@@ -191,7 +192,7 @@ def _write_demo_rrd(path: Path, processed: list[tuple[str, Path]], replay_dir: P
     # The replay starts at the trajectory's first sample: robot time t is capture time t0 + t - t_sim0.
     traj_time, _ = read_jaw_pose(trajectory_dir / "jaw_pose.parquet")
     offset = float(traj_time[0] - run.time_s[0])
-    text = "```\n" + workspace_table.split("\nwritten:")[0].rstrip() + "\n```\n"
+    text = "```\n" + workspace_table + "\n```\n"
     sessions = [(name, d / "process.rrd") for name, d in processed]
     return write_demo_recording(path, sessions, run, robot.base_points, robot.platform_points, text,
                                 capture_time_offset=offset, overview=replayed)
