@@ -202,8 +202,7 @@ def screenshot(path: Path, png: Path, seconds: float | None = None, settle_s: fl
             if previous is not None and _same_picture(image, previous):
                 break
             previous = image
-        png.parent.mkdir(parents=True, exist_ok=True)
-        from .files import atomic_path
+        from .files import atomic_path  # it makes png's folder
 
         with atomic_path(png) as tmp:
             tmp.write_bytes(image)
