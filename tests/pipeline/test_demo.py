@@ -155,8 +155,6 @@ def test_demo_interrupted_while_writing_demo_rrd(demo_run, tmp_path, sig):
 
 def test_the_robot_replays_the_longest_stretch_with_a_pose(demo_run):
     out, text, _ = demo_run
-    import re
-
     from pipeline.gaps import gap_runs
 
     name = re.search(r"\[replay of (\S+)'s chewing", text).group(1)

@@ -20,7 +20,6 @@ from tests.pipeline import synthetic
 from tests.pipeline.interrupt import interrupt_while_logging, pause_after
 
 
-
 @pytest.fixture(scope="module")
 def processed(tmp_path_factory, data_dir):
     ms = load_marker_set(data_dir / "markers.toml")

@@ -14,7 +14,6 @@ from pipeline.rerun_log.recording import recording
 from tests.pipeline.interrupt import interrupt_while_logging
 
 
-
 @pytest.fixture(autouse=True)
 def strict():
     rr.set_strict_mode(True)

@@ -18,7 +18,6 @@ from pipeline.rerun_log.readback import read_rrd, timelines, verify
 from tests.pipeline.interrupt import interrupt_while_logging, pause_after
 
 
-
 @pytest.fixture(scope="module")
 def replayed(tmp_path_factory, data_dir):
     out = tmp_path_factory.mktemp("replay_rrd") / "out"
