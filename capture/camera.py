@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .errors import InputError
-from .tomlfile import read_toml
+from .tomlfile import read_toml, toml_value
 
 
 @dataclass
@@ -167,11 +167,11 @@ class Rig:
         lines = []
         if meta:
             lines.append("[meta]")
-            lines += [f"{k} = {_toml_value(v)}" for k, v in meta.items()]
+            lines += [f"{k} = {toml_value(v)}" for k, v in meta.items()]
             lines.append("")
         for cam in self.cameras:
             lines.append(f"[cameras.{cam.name}]")
-            lines += [f"{k} = {_toml_value(v)}" for k, v in cam.to_dict().items()]
+            lines += [f"{k} = {toml_value(v)}" for k, v in cam.to_dict().items()]
             lines.append("")
         return "\n".join(lines)
 
@@ -189,17 +189,3 @@ class Rig:
             raise InputError(f"{path}: no calibration for camera(s) {', '.join(missing)}")
         return cls([Camera.from_dict(n, cams[n], str(path)) for n in names])
 
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        v = float(v)
-        return "nan" if np.isnan(v) else repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")

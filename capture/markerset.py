@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .tomlfile import read_toml
+from .tomlfile import read_toml, toml_value
 
 BODIES = ("skull", "mandible")
 LAYOUTS = ("nominal", "digitised")
@@ -136,7 +136,8 @@ def _marker_set(doc: dict, path: str) -> MarkerSet:
 
 
 def _toml_string(text: str) -> str:
-    return '"' + text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", " ") + '"'
+    """A one-line TOML string (a line break becomes a space)."""
+    return toml_value(text.replace("\n", " "))
 
 
 def marker_set_toml(marker_set: MarkerSet, comment: str = "") -> str:
