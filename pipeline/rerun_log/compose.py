@@ -24,7 +24,7 @@ from ..errors import InputError
 from . import blueprint as bp
 from .capture import entity
 from .recording import recording
-from .reconstruction import log_text
+from .reconstruction import ROTATION, TRANSLATION, log_text
 from .robot import RobotRun, log_robot_run
 
 
@@ -73,13 +73,10 @@ def copy_recording(rec: rr.RecordingStream, source: str | os.PathLike, root: str
     return CopiedSession(label, root, sorted(cameras), eye)
 
 
-AXES = ("x", "y", "z", "rx", "ry", "rz")
-
-
 def _pose(table: pd.DataFrame, prefix: str) -> np.ndarray:
     """(N, 6) pose in m and rad from replay.parquet's <prefix>x_mm ... <prefix>rz_deg columns."""
-    mm = table[[f"{prefix}{a}_mm" for a in AXES[:3]]].to_numpy(float) * 1e-3
-    deg = table[[f"{prefix}{a}_deg" for a in AXES[3:]]].to_numpy(float)
+    mm = table[[prefix + c for c in TRANSLATION]].to_numpy(float) * 1e-3
+    deg = table[[prefix + c for c in ROTATION]].to_numpy(float)
     return np.hstack([mm, np.radians(deg)])
 
 
