@@ -136,13 +136,12 @@ def demo_blueprint(subjects: Sequence[tuple[str, str, Sequence[str], Eye | None]
     """
     label, root, cameras, eye = next((s for s in subjects if s[0] == overview), subjects[0])
     scene, series = robot_views(robot_root)
-    overview = rrb.Horizontal(
+    tabs = [rrb.Horizontal(
         scene_view(root, f"3D {label}", eye),
         rrb.Vertical(*camera_views(root, cameras, 1), jaw_views(root)[0]),
         rrb.Vertical(scene, series[0], series[1]),
         column_shares=[1.1, 1, 1], name="Overview",
-    )
-    tabs = [overview]
+    )]
     for label, root, cameras, eye in subjects:
         tabs.append(rrb.Tabs(*session_tabs(root, cameras, eye, label), name=f"Subject {label}"))
     tabs.append(robot_tab(robot_root))

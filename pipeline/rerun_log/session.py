@@ -88,12 +88,12 @@ def log_session(rec: rr.RecordingStream, s: SessionLog, root: str = "/") -> None
     cap.log_world(rec, root, cap.up_axis(s.skull_R))
     if s.rig is not None:
         cap.log_rig(rec, s.rig, root)
+        bodies = [s.bodies.get(n, "") for n in s.markers.names]
         for c, camera in enumerate(s.rig):
             if camera.name in s.videos:
                 cap.log_video(rec, camera.name, s.videos[camera.name], frames, t, root)
             if s.pixels is not None:
-                cap.log_detections(rec, camera.name, s.markers.names, s.pixels[:, c], frames, t,
-                                   [s.bodies.get(n, "") for n in s.markers.names], root)
+                cap.log_detections(rec, camera.name, s.markers.names, s.pixels[:, c], frames, t, bodies, root)
     cap.log_markers(rec, s.markers, s.bodies, frames, root)
     poses = {"skull": (s.skull_R, s.skull_t), "mandible": (s.mandible_R, s.mandible_t)}
     meshes = load_body_meshes()
