@@ -148,8 +148,7 @@ def _measure(crops: np.ndarray, config: DetectConfig, points: np.ndarray, radius
     sides = np.concatenate([crops[:, ::size - 1].sum(axis=2, dtype=np.int32),           # top, bottom rows
                             np.matmul(np.ones(size, np.float32), edges)], axis=1)        # (G, 4)
     bg = sides.max(axis=1) / size
-    level = np.floor(np.minimum(np.maximum(bg + np.maximum(config.min_contrast, config.relative_threshold * bg),
-                                           config.min_threshold), 254.0)).astype(np.uint8)
+    level = np.floor(config.threshold(bg)).astype(np.uint8)
     # the weights: grey level above the threshold (saturating subtraction), and the pixels lit
     above = cv2.subtract(flat, np.repeat(level, size * size).reshape(n * size, size))
     lit_rows = cv2.reduce(cv2.threshold(above, 0, 1, cv2.THRESH_BINARY)[1], 1, cv2.REDUCE_SUM,
