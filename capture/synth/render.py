@@ -27,7 +27,7 @@ from ..camera import Camera
 
 @dataclass(frozen=True)
 class Look:
-    """How the pictures look (grey levels 0-255; data/synth_defaults.toml, [render]).
+    """How the pictures look (grey levels 0-255; the values are data/synth.toml's [render]).
 
     read_noise_dn: sensor noise sigma; shot_noise: signal variance per grey level (noise
     grows with brightness); vignetting: relative gain lost at the image corners;
@@ -36,22 +36,18 @@ class Look:
     the working distance in the image centre; exposure_s, blur_samples: motion blur.
     """
 
-    read_noise_dn: float = 1.8
-    shot_noise: float = 0.04
-    vignetting: float = 0.35
-    gradient: float = 0.25
-    room_dn: float = 26.0
-    skin_dn: float = 70.0
-    marker_dn: float = 240.0
-    board_white_dn: float = 190.0
-    board_black_dn: float = 22.0
-    occluder_dn: float = 14.0
-    exposure_s: float = 0.004
-    blur_samples: int = 5
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Look":
-        return cls(**{k: type(getattr(cls, k))(d[k]) for k in cls.__dataclass_fields__ if k in d})
+    read_noise_dn: float
+    shot_noise: float
+    vignetting: float
+    gradient: float
+    room_dn: float
+    skin_dn: float
+    marker_dn: float
+    board_white_dn: float
+    board_black_dn: float
+    occluder_dn: float
+    exposure_s: float
+    blur_samples: int
 
 
 def gain_map(width: int, height: int, vignetting: float, gradient: float) -> np.ndarray:

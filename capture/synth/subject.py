@@ -7,7 +7,7 @@ the spec holds SI units.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -206,8 +206,9 @@ def subject_spec(doc: dict, source: str, base_dir: Path | None = None) -> Subjec
     if motion.open_fraction + motion.close_fraction > 1 or motion.grind_active_fraction > 1:
         raise InputError(f"{source}: stroke fractions of a cycle must add up to at most 1")
 
-    render = doc.get("render", {})
-    look = Look.from_dict(render)
+    # Look's fields are [render] values of the same names, all numbers, blur_samples a count
+    look = Look(**{f.name: r.get(f"render.{f.name}", int if f.name == "blur_samples" else float)
+                   for f in fields(Look)})
     corners = r.get("calibration.inner_corners", list, 2).astype(int)
     board = Board(int(corners[0]), int(corners[1]), r.positive("calibration.square_mm") * 1e-3,
                   r.get("calibration.margin_squares", default=1.0))
