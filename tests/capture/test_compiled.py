@@ -18,7 +18,7 @@ from tests.capture.synthetic import draw_discs, make_rig
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba is not installed: only the numpy paths run")
 
 
-def test_undistortion_is_opencvs(config):
+def test_undistortion_is_opencvs():
     from capture.fast_step_kernel import undistort_point
 
     rng = np.random.default_rng(50)
@@ -61,7 +61,7 @@ def test_window_blobs_as_the_numpy_path(config):
     np.testing.assert_allclose(compiled.rows, numpy_blobs.rows, rtol=0, atol=1e-9)
 
 
-def test_search_windows_project_as_the_camera_model(config, data_dir):
+def test_search_windows_project_as_the_camera_model(config):
     rig = make_rig(4, seed=52)
     setup = FastStepSetup.of(rig, config.track, 1e-3, 3.0)
     rng = np.random.default_rng(52)
@@ -96,14 +96,13 @@ def test_rendered_session_tracks_as_the_numpy_path(rendered_session, config):
     assert np.linalg.norm(got - truth.pixels, axis=-1)[seen].max() < 1.0
 
 
-def test_fast_step_as_the_numpy_path(config, data_dir):
+def test_fast_step_as_the_numpy_path(config, marker_set):
     # frames of a known motion through a 3-camera rig, each with what the fast step must
     # judge: a view missing, a view pulled a few px (dropped as far from the others, or
     # failing the reprojection limit), a marker moved off its body's shape or too far from
     # its prediction, one blob in two windows, markers not trusted or extrapolated
     from capture.fast_step import fast_step
 
-    marker_set = load_marker_set(data_dir / "markers.toml")
     rig = make_rig(3, seed=53)
     setup = FastStepSetup.of(rig, config.track, 1e-3, config.track.max_reprojection_px)
     shape = marker_set.positions - marker_set.positions.mean(axis=0)

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 
 from capture.detect import MarkerDetector, detect_markers, detect_stream
-from capture.reconstruct import load_reconstruct_config
 from tests.capture.synthetic import draw_discs
 
 
 @pytest.fixture(scope="module")
-def config():
-    return load_reconstruct_config().detect
+def config(config):
+    """The [detect] settings of tests/capture/conftest.py's configuration."""
+    return config.detect
 
 
 def spread_centres(rng, n, margin=40, min_gap=60.0):

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from capture.reconstruct import load_reconstruct_config
 from capture.triangulate import TriangulateConfig, triangulate, triangulate_normalized, undistort
 from tests.capture.synthetic import make_rig
 
 
 @pytest.fixture(scope="module")
-def config():
-    return load_reconstruct_config().triangulate
+def config(config):
+    """The [triangulate] settings of tests/capture/conftest.py's configuration."""
+    return config.triangulate
 
 
 @pytest.fixture(scope="module")

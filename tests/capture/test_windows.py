@@ -10,7 +10,6 @@ import pytest
 
 from capture.detect import MarkerDetector
 from capture.jit import AVAILABLE
-from capture.markerset import load_marker_set
 from capture.track import MarkerTracker
 from capture.windows import BLOB, MIXED, NONE, window_blobs, window_detections
 from tests.capture.synthetic import chewing_motion, draw_discs, make_rig, observe
@@ -94,12 +93,11 @@ def window_contents(tracker, margin, centres):
 @pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.skipif(
     not AVAILABLE, reason="numba is not installed"))])
 @pytest.mark.parametrize("n_cams,seed", [(3, 41), (2, 42)])
-def test_fast_step_labels_as_the_general_step(config, data_dir, n_cams, seed, compiled):
+def test_fast_step_labels_as_the_general_step(config, marker_set, n_cams, seed, compiled):
     # two trackers on the same observations: one given every detection of each frame
     # (update), the other only what its windows hold (update_windows when each window holds
     # one detection at most, else update with the windows' detections), as reconstruct does;
     # the fast step by its numpy path and by its kernel (capture.fast_step)
-    marker_set = load_marker_set(data_dir / "markers.toml")
     rig = make_rig(n_cams, seed=seed)
     truth = chewing_motion(marker_set.positions, marker_set.bodies, 400, 60.0, seed=seed)
     obs = observe(rig, truth, occlusion_rate=0.01, spurious_per_frame=2.0, near_spurious_rate=0.03,
