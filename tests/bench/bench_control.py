@@ -27,21 +27,30 @@ def _inputs(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     return rng.uniform(-1.2, 1.2, n), rng.uniform(-1.2, 1.2, n)
 
 
+def _interleaved(fn, count: float, peer_fn, peer_count: float, repeats: int) -> tuple[dict, dict]:
+    """Rates (count per second) of `fn` and of `peer_fn`, timed in alternation after a warm-up so
+    that on a shared machine both see the same load (common.rate_row times all of ours, then all
+    of the peer's). Returns {"ours": [...], "peer": [...]} by the wall clock and by this process's
+    CPU time (what the figure is when the shared machine's other work does not take the core away;
+    wall time counts that too)."""
+    fn(), peer_fn()  # warm-up
+    wall = {"ours": [], "peer": []}
+    cpu = {"ours": [], "peer": []}
+    for _ in range(repeats):
+        for who, f, n in (("ours", fn, count), ("peer", peer_fn, peer_count)):
+            c0, w0 = time.process_time(), time.perf_counter()
+            f()
+            cpu[who].append(n / (time.process_time() - c0))
+            wall[who].append(n / (time.perf_counter() - w0))
+    return wall, cpu
+
+
 def _interleaved_row(task: str, fn, count: float, peer_fn, peer_count: float, peer_name: str, unit: str,
                      repeats: int, note: str = "") -> Row:
-    """Like common.rate_row, but ours and the peer are timed in alternation, so that on a shared
-    machine both see the same load (rate_row times all of ours, then all of the peer's)."""
-    fn(), peer_fn()  # warm-up
-    ours, peer = [], []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        t1 = time.perf_counter()
-        peer_fn()
-        t2 = time.perf_counter()
-        ours.append(count / (t1 - t0))
-        peer.append(peer_count / (t2 - t1))
-    return Row(task, statistics.median(ours), unit, statistics.median(peer), peer_name, True,
+    """Like common.rate_row, but ours and the peer timed in alternation (`_interleaved`, wall clock)."""
+    wall, _ = _interleaved(fn, count, peer_fn, peer_count, repeats)
+    ours = wall["ours"]
+    return Row(task, statistics.median(ours), unit, statistics.median(wall["peer"]), peer_name, True,
                (min(ours), max(ours)), note)
 
 
@@ -94,20 +103,10 @@ def bench(repeats: int) -> list[Row]:
     scenario = load_scenario(DATA_DIR / "scenarios" / "fuzzy-10N.toml")
     peer_scenario = dataclasses.replace(scenario, duration=1.0, final_window=0.1)  # MuJoCo: 1 s of it
 
-    # Ours and the peer in alternation, each timed by the wall clock and by this process's CPU
-    # time (what the figure is when the shared machine's other work does not take the core away;
-    # wall time counts that too).
-    loop_ours = lambda: simulate(robot, settings, scenario)  # noqa: E731
-    loop_peer = lambda: mujoco_closed_loop(robot, settings, peer_scenario, dt=5e-4)  # noqa: E731
-    loop_ours(), loop_peer()  # warm-up
-    wall = {"ours": [], "peer": []}
-    cpu = {"ours": [], "peer": []}
-    for _ in range(repeats):
-        for who, fn, seconds in (("ours", loop_ours, scenario.duration), ("peer", loop_peer, peer_scenario.duration)):
-            c0, w0 = time.process_time(), time.perf_counter()
-            fn()
-            cpu[who].append(seconds / (time.process_time() - c0))
-            wall[who].append(seconds / (time.perf_counter() - w0))
+    # Ours and the peer in alternation, each timed by the wall clock and by CPU time.
+    wall, cpu = _interleaved(lambda: simulate(robot, settings, scenario), scenario.duration,
+                             lambda: mujoco_closed_loop(robot, settings, peer_scenario, dt=5e-4),
+                             peer_scenario.duration, repeats)
     task = f"closed loop, fuzzy 10 N scenario ({scenario.duration:g} s, step {settings.time_step * 1e3:g} ms)"
     peer_name = "MuJoCo 0.5 ms, PID in Python"
     rows.append(Row(task, statistics.median(wall["ours"]), "sim s / wall s", statistics.median(wall["peer"]),
