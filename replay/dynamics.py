@@ -16,9 +16,9 @@ with J the inverse Jacobian (eq. 4), f the six leg forces (positive extends the 
 signs for w and f.) `mass_matrix` is M, `bias_forces` is c; `inverse_dynamics` gives f,
 `forward_dynamics` gives t'.
 Every function is vectorised over N samples: p (N, 3) m, R (N, 3, 3), twist and
-twist_dot (N, 6) in m/s, rad/s, m/s^2, rad/s^2; forces in N, moments in N m. The two
-`_one` functions at the end are M and c for one state on Python floats, for the closed
-loop's refresh (replay.loop), where numpy's per-call cost on 6-element arrays dominates.
+twist_dot (N, 6) in m/s, rad/s, m/s^2, rad/s^2; forces in N, moments in N m. The
+`_one` functions at the end are one leg vector, M and c for one state on Python floats, for
+the closed loop (replay.loop), where numpy's per-call cost on 6-element arrays dominates.
 """
 
 from __future__ import annotations
@@ -202,11 +202,11 @@ def forward_dynamics(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarr
     return np.linalg.solve(mass_matrix(robot, p, R), rhs[..., None])[..., 0]
 
 
-# --- one state in plain floats (the closed loop's refresh of c) -----------------------------
+# --- one state in plain floats (the closed loop's legs and its refresh of M and c) ---------
 
 def _leg_constants(robot: Robot) -> tuple:
-    """The per-leg and platform constants bias_forces_one needs, as Python floats (cached on
-    the robot object, which is frozen: its arrays do not change)."""
+    """The per-leg and platform constants bias_forces_one and mass_matrix_one need, as Python
+    floats (cached on the robot object, which is frozen: its arrays do not change)."""
     cached = robot.__dict__.get("_bias_constants")
     if cached is None:
         legs = tuple(tuple(a) + tuple(b) + tuple(u) for a, b, u in zip(
