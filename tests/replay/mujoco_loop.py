@@ -12,8 +12,6 @@ replay.simulate's own plant, integrator or reference-leg shortcuts is used.
 
 from __future__ import annotations
 
-import time
-
 import mujoco
 import numpy as np
 
@@ -27,8 +25,8 @@ from tests.replay.mujoco_model import MujocoRobot
 
 def mujoco_closed_loop(robot: Robot, settings: ControlSettings, scenario: Scenario, dt: float = 5e-4,
                        integrator: str = "RK4") -> dict:
-    """Run `scenario` with MuJoCo as the plant at step dt. Returns time (N,), force (N,), the
-    platform's z (N,) and R (N, 3, 3), and wall_seconds (the loop only)."""
+    """Run `scenario` with MuJoCo as the plant at step dt. Returns time (N,), force (N,) and the
+    platform's R (N, 3, 3)."""
     mj = MujocoRobot(robot, timestep=dt, integrator=integrator)
     m, d = mj.model, mj.data
     ref = motion_reference(robot, scenario, dt)
@@ -47,10 +45,8 @@ def mujoco_closed_loop(robot: Robot, settings: ControlSettings, scenario: Scenar
     force_ref = scenario.force_reference(ref.time)
     n_steps = len(ref.time)
     out_F = np.empty(n_steps)
-    out_z = np.empty(n_steps)
     out_R = np.empty((n_steps, 3, 3))
     body = mj.platform_body
-    t0 = time.perf_counter()
     for n in range(n_steps):
         p, R, _ = mj.platform_state()
         lengths = mj.leg_lengths()
@@ -73,8 +69,6 @@ def mujoco_closed_loop(robot: Robot, settings: ControlSettings, scenario: Scenar
         d.xfrc_applied[body, :3] = f
         d.xfrc_applied[body, 3:] = np.cross(point - d.xipos[body], f)
         out_F[n] = F
-        out_z[n] = p[2]
         out_R[n] = R
         mujoco.mj_step(m, d)
-    wall = time.perf_counter() - t0
-    return {"time": ref.time, "force": out_F, "z": out_z, "R": out_R, "wall_seconds": wall}
+    return {"time": ref.time, "force": out_F, "R": out_R}
