@@ -9,12 +9,12 @@ markers the pipeline needs. Writing stores our trajectories as 3D points in mm.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_path
 from .errors import InputError
 from .tomlfile import read_toml
 from .trajectories import MarkerTrajectories
@@ -172,11 +172,5 @@ def write_c3d(path: str | os.PathLike, traj: MarkerTrajectories, units: str = "m
     invalid = ~np.isfinite(traj.positions).all(axis=-1)  # (F, M)
     c3d["data"]["meta_points"]["residuals"] = np.where(invalid.T, -1.0, 0.0)[None]
     c3d["data"]["meta_points"]["camera_masks"] = np.zeros((7, n_markers, n_frames), dtype=bool)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".c3d", dir=path.parent)
-    os.close(fd)
-    try:
-        c3d.write(tmp)
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    with atomic_path(path, suffix=".c3d") as tmp:  # ezc3d goes by the extension
+        c3d.write(str(tmp))

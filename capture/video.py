@@ -25,7 +25,6 @@ SVT's temporal filter turned off, keep the sensor noise: 10-100x the bytes for n
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -34,6 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .atomic import temporary_beside
 from .errors import InputError
 
 # Quiet SVT-AV1's banner on stderr (level 1 = errors only); read when an encoder opens.
@@ -221,10 +221,7 @@ class VideoWriter:
         self.path = Path(path)
         self.width, self.height = int(width), int(height)
         self.n_frames = 0
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
-        os.close(fd)
-        self._tmp = Path(tmp)
+        self._tmp = temporary_beside(self.path)
         encoder, options = CODECS[codec]
         options = dict(options)
         if crf is not None:

@@ -77,7 +77,6 @@ def recording(
             rec.flush()
             rec.disconnect()  # writes the footer: only now is the file complete
             closed = True
-            os.chmod(tmp, 0o644)
         finally:
             if not closed:
                 with contextlib.suppress(Exception):
