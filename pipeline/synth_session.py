@@ -24,7 +24,6 @@ table. The session folder is written whole or not at all (pipeline.files.atomic_
 from __future__ import annotations
 
 import shutil
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -33,12 +32,13 @@ import pandas as pd
 from capture.markerset import load_marker_set, marker_set_toml
 from capture.synth.session import SessionTruth, render_session
 from capture.synth.subject import SubjectSpec, subject_spec
-from capture.tomlfile import read_toml
+from capture.tomlfile import read_toml, toml_value
 
 from . import tables
 from .errors import InputError
 from .files import atomic_dir, write_parquet, write_text
 from .paths import DATA_DIR
+from .process_config import load_processing_config, with_overrides
 from .progress import progress, stage
 
 DEFAULTS = DATA_DIR / "synth.toml"
@@ -75,19 +75,9 @@ def load_subject(path: str | Path, defaults: Path = DEFAULTS) -> tuple[SubjectSp
     return spec, Path(merged["marker_set"])
 
 
-def _toml_str(v) -> str:
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_str(x) for x in v) + "]"
-    return repr(float(v)) if isinstance(v, float) else str(v)
-
-
 def _toml_tables(name: str, table: dict) -> list[str]:
     """Lines of a TOML table and its sub-tables, e.g. [processing] then [processing.filter]."""
-    scalars = [f"{k} = {_toml_str(v)}" for k, v in table.items() if not isinstance(v, dict)]
+    scalars = [f"{k} = {toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)]
     lines = [f"[{name}]", *scalars, ""] if scalars else []
     for k, v in table.items():
         if isinstance(v, dict):
@@ -97,20 +87,20 @@ def _toml_tables(name: str, table: dict) -> list[str]:
 
 def subject_processing(subject_file: Path) -> dict:
     """The subject file's [processing] table (processing.toml's tables, for this recording), or {}."""
-    table = tomllib.loads(subject_file.read_text()).get("processing", {})
-    if not isinstance(table, dict):
-        raise InputError(f"{subject_file}: [processing] must be a table of processing.toml's tables")
+    table = read_toml(subject_file, "subject file").get("processing", {})
+    # checked as `jawlab process` will read it: a bad value stops the synth before it renders
+    with_overrides(load_processing_config(), table, subject_file)
     return table
 
 
-def session_toml(spec: SubjectSpec, subject_file: Path) -> str:
+def session_toml(spec: SubjectSpec, subject_file: Path, processing: dict) -> str:
+    """session.toml's text; `processing`: the subject's [processing] table (subject_processing)."""
     b = spec.board
-    processing = subject_processing(subject_file)
     return "\n".join([
         f"# Synthetic session rendered by `jawlab synth {subject_file.name}` (virtual rig; truth in truth/).",
-        f"subject = {_toml_str(spec.subject)}",
+        f"subject = {toml_value(spec.subject)}",
         f"rate_hz = {spec.rate_hz!r}",
-        f"cameras = {_toml_str(list(spec.rig.names))}",
+        f"cameras = {toml_value(list(spec.rig.names))}",
         'marker_set = "markers.toml"',
         "",
         "[rest]  # mouth closed",
@@ -125,7 +115,7 @@ def session_toml(spec: SubjectSpec, subject_file: Path) -> str:
         f"rate_hz = {spec.calibration_rate_hz!r}",
         "",
         "[synthetic]",
-        f"subject_file = {_toml_str(str(subject_file.resolve()))}",
+        f"subject_file = {toml_value(str(subject_file.resolve()))}",
         f"seed = {spec.seed}",
         f"duration_s = {spec.duration_s!r}",
         "",
@@ -190,6 +180,7 @@ def synthesize(subject_file: str | Path, out: str | Path) -> SessionTruth:
     subject_file = Path(subject_file)
     spec, ms_path = load_subject(subject_file)
     marker_set = load_marker_set(ms_path)
+    processing = subject_processing(subject_file)
     out = Path(out)
     total = spec.n_frames * len(spec.rig.names) + spec.calibration_frames * len(spec.rig.names)
     ticks = iter(progress(range(total), total, f"rendering {spec.subject}"))
@@ -202,7 +193,7 @@ def synthesize(subject_file: str | Path, out: str | Path) -> SessionTruth:
                 f"per axis; nominal layout: {ms_path.name}).\nPositions in the jaw model's frame, mm.")))
         else:
             shutil.copyfile(ms_path, tmp / "markers.toml")
-        write_text(tmp / "session.toml", session_toml(spec, subject_file))
+        write_text(tmp / "session.toml", session_toml(spec, subject_file, processing))
         stage(f"writing {out / 'truth'}")
         write_truth(tmp, truth)
     return truth
@@ -212,7 +203,7 @@ def run(args) -> int:
     truth = synthesize(args.subject, args.out)
     F, C, _ = truth.visible.shape
     seen2 = (truth.visible.sum(1) >= 2).mean()
-    ms = tomllib.loads((Path(args.out) / "markers.toml").read_text()).get("layout", "nominal")
+    ms = read_toml(Path(args.out) / "markers.toml", "marker set").get("layout", "nominal")
     print(f"{args.out}: {F} frames x {C} cameras ({', '.join(truth.rig.names)}), "
           f"{len(truth.meta['cycles'])} chewing cycles; markers seen by >= 2 cameras in {100 * seen2:.1f} % "
           f"of marker-frames; {len(truth.spurious)} reflections; marker set {ms} (markers.toml)")

@@ -180,3 +180,15 @@ def test_bad_subject_file_writes_nothing(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "s.toml" in err[0] and "at least 2 cameras" in err[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]
+
+
+def test_bad_processing_table_in_a_subject_file_stops_the_synth(tmp_path, capsys):
+    # the [processing] table goes into session.toml for `jawlab process`: checked before rendering
+    subject = tmp_path / "s.toml"
+    subject.write_text('subject = "X"\nseed = 1\n[session]\nduration_s = 2.0\n'
+                       '[processing.filter]\nwindow_samples = "nine"\n')
+    out = tmp_path / "out"
+    assert cli.main(["synth", str(subject), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "s.toml" in err[0] and "window_samples" in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]
