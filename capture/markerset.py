@@ -73,6 +73,10 @@ class MarkerSet:
         """Indices of the markers on `body`."""
         return np.array([i for i, b in enumerate(self.bodies) if b == body], dtype=int)
 
+    def body_indices(self) -> list[np.ndarray]:
+        """Per rigid body, in the order they first appear: the indices of its markers."""
+        return [self.index(b) for b in dict.fromkeys(self.bodies)]
+
 
 def load_marker_set(path: str | Path) -> MarkerSet:
     """Read and validate a marker-set TOML file."""

@@ -265,7 +265,7 @@ def reconstruct_views(videos, rig: Rig | None = None, marker_set: MarkerSet | No
     config = config or load_reconstruct_config()
     paths = _ordered_videos(videos, rig)
     labelled, times, rate_hz = track_videos(paths, rig, marker_set, config, progress)
-    bodies = [marker_set.index(b) for b in dict.fromkeys(marker_set.bodies)]
+    bodies = marker_set.body_indices()
     positions, reproj, n_views = triangulate_labelled(rig, labelled, config.triangulate, config.single_view, bodies)
     trajectories = MarkerTrajectories(marker_set.names, times, positions, reproj, n_views, rate_hz)
     return Reconstruction(trajectories, labelled, tuple(rig.names))

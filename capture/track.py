@@ -142,7 +142,7 @@ class MarkerTracker:
         self._F = [[fundamental_matrix(a, b) for b in rig] for a in rig]
         self._max_swing = np.deg2rad(config.max_swing_deg)
         self._centres = np.stack([cam.center for cam in rig])
-        self._bodies = [marker_set.index(b) for b in dict.fromkeys(marker_set.bodies)]
+        self._bodies = marker_set.body_indices()
         self._labels: list[np.ndarray] = []
         self._pending: list[_Views] = []  # frames before identification
         self._state: _State | None = None

@@ -23,10 +23,6 @@ from tests.capture.synthetic import chewing_motion, make_rig
 NOISE_PX = 0.1
 
 
-def bodies_of(marker_set):
-    return [marker_set.index(b) for b in dict.fromkeys(marker_set.bodies)]
-
-
 def seen_pixels(rig, truth, seed):
     """(F, C, M, 2) true projections plus NOISE_PX Gaussian noise."""
     px = rig.project(truth).transpose(1, 0, 2, 3)
@@ -57,7 +53,7 @@ def test_one_view_points_against_the_truth(config, marker_set):
     seen_by[100:200, jaw_right] = seen_by[150:250, forehead_left] = 1
     seen_by[120:130, chin] = 0
     positions, reproj, n_views = triangulate_labelled(rig, pixels, config.triangulate, config.single_view,
-                                                      bodies_of(marker_set))
+                                                      marker_set.body_indices())
     # jaw_right in frames 120-129 has one triangulated body-mate (jaw_left) and its own ray:
     # 3 + 2 equations for the pose's 6 unknowns: not fixed, no point
     fixed = seen_by == 1
