@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from capture.camera import Camera, Rig
 from capture.markerset import load_marker_set
+from capture.synth.rig import look_at
 from capture.trajectories import MarkerTrajectories
 from pipeline.rerun_log import blueprint as bp
 from pipeline.rerun_log import capture as cap
@@ -30,15 +31,6 @@ from pipeline.rerun_log.recording import recording
 
 F, FPS, W, H = 45, 30.0, 160, 120
 F32 = dict(rtol=1e-6, atol=2e-7)  # Rerun stores positions as float32
-
-
-def _look_at(center, target):
-    z = target - center
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    return R, -R @ center
 
 
 def encode_av1(path, images, fps: float = FPS):
@@ -79,7 +71,7 @@ def session(tmp_path_factory, data_dir):
     cams = []
     for i, ang in enumerate((-30.0, 30.0)):
         c = np.array([0.6 * np.cos(np.radians(ang)), 0.6 * np.sin(np.radians(ang)), 0.08])
-        R, tt = _look_at(c, np.array([0.0, 0.0, 0.08]))
+        R, tt = look_at(c, np.array([0.0, 0.0, 0.08]), np.array([0.0, 0.0, 1.0]))
         cams.append(Camera(f"cam{i}", W, H, [[200, 0, W / 2], [0, 200, H / 2], [0, 0, 1]], R=R, t=tt))
     rig = Rig(cams)
     pixels = rig.project(pos)
