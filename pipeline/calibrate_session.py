@@ -13,32 +13,22 @@ from __future__ import annotations
 from pathlib import Path
 
 from capture.calibration import RigCalibration, calibrate_rig, find_board_in_frames
-from capture.video import probe, read_frames
+from capture.video import read_frames
 
 from .errors import InputError
 from .files import write_json, write_text
 from .progress import progress
-from .session import CAMERAS_FILE, Session, load_session
+from .session import CAMERAS_FILE, Session, load_session, probe_calibration_videos
 
 
 def calibrate(session: Session) -> RigCalibration:
     """Calibrate `session`'s rig from its footage and write cameras.toml and report.json."""
     if session.board is None:
         raise InputError(f"{session.root / 'session.toml'}: no [calibration] table describing the board")
-    infos = {}
     for name, path in session.calibration_videos.items():
         if not path.is_file():
             raise InputError(f"{path}: no such file (board footage of camera '{name}')")
-        infos[name] = probe(path)
-    first = session.cameras[0]
-    for name, info in infos.items():
-        if info.n_frames != infos[first].n_frames:
-            raise InputError(f"{session.calibration_videos[name]}: {info.n_frames} frames, but "
-                             f"{first}.mp4 has {infos[first].n_frames} (board footage must be synchronised)")
-        size = session.image_sizes.get(name)
-        if size is not None and size != (info.width, info.height):
-            raise InputError(f"{session.calibration_videos[name]}: {info.width}x{info.height}, but the face "
-                             f"video is {size[0]}x{size[1]}")
+    infos = probe_calibration_videos(session.calibration_videos, session.videos, session.video_info)
     detections = {}
     for name, path in session.calibration_videos.items():
         frames = progress(read_frames(path), infos[name].n_frames, f"board in {name}")

@@ -110,6 +110,20 @@ def _check_synchronised(paths: dict[str, Path], infos: dict[str, VideoInfo], wha
                              f"{ref.rate_hz:g} ({what} of all cameras must share one rate)")
 
 
+def probe_calibration_videos(cal_videos: dict[str, Path], videos: dict[str, Path],
+                             infos: dict[str, VideoInfo]) -> dict[str, VideoInfo]:
+    """Each camera's board footage probed and checked: all synchronised at one rate, each
+    the size of that camera's face video (videos, infos: the face videos, where probed)."""
+    cal_infos = {c: probe(p) for c, p in cal_videos.items()}
+    _check_synchronised(cal_videos, cal_infos, "the calibration videos")
+    for c, ci in cal_infos.items():
+        vi = infos.get(c)
+        if vi is not None and (ci.width, ci.height) != (vi.width, vi.height):
+            raise InputError(f"{cal_videos[c]}: {ci.width}x{ci.height}, but {videos[c].name} is "
+                             f"{vi.width}x{vi.height} (the calibration must be of the same camera setting)")
+    return cal_infos
+
+
 def _board(doc: dict, path: Path) -> tuple[Board | None, bool]:
     cal = doc.get("calibration")
     if cal is None:
@@ -203,12 +217,6 @@ def load_session(folder: str | Path, need_videos: bool = True) -> Session:
         if board is None:
             raise InputError(f"{path}: no [calibration] table describing the board in {cal_dir.name}/")
         if need_videos:
-            cal_infos = {c: probe(p) for c, p in cal_videos.items()}
-            _check_synchronised(cal_videos, cal_infos, "the calibration videos")
-            for c in cameras:
-                ci, vi = cal_infos[c], infos[c]
-                if (ci.width, ci.height) != (vi.width, vi.height):
-                    raise InputError(f"{cal_videos[c]}: {ci.width}x{ci.height}, but {videos[c].name} is "
-                                     f"{vi.width}x{vi.height} (the calibration must be of the same camera setting)")
+            probe_calibration_videos(cal_videos, videos, infos)
     return Session(root, subject, float(rate), tuple(cameras), marker_set, ms_path, videos, infos, cal_videos,
                    board, fix_k3, rest_s, rig, doc)

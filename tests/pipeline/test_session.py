@@ -148,6 +148,14 @@ def test_board_footage_not_matching_the_video_size(session_copy, capsys):
     _expect_input_error(["calibrate", str(session_copy)], session_copy, capsys, "calibration/cam0.mp4", "640x360")
 
 
+def test_recalibrating_checks_the_board_footage_too(session_copy, capsys):
+    # with a calibration already there, `jawlab calibrate` still checks the footage it calibrates from
+    (session_copy / "calibration" / "cameras.toml").write_text((session_copy / "truth" / "cameras.toml").read_text())
+    _rewrite(session_copy / "calibration" / "cam1.mp4", rate=50.0)
+    _expect_input_error(["calibrate", str(session_copy)], session_copy, capsys, "calibration/cam1.mp4",
+                        "50 frames/s")
+
+
 def test_single_camera(session_copy, capsys):
     toml = session_copy / "session.toml"
     text = toml.read_text().replace('cameras = ["cam0", "cam1", "cam2"]', 'cameras = ["cam0"]')
