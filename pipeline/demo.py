@@ -133,7 +133,7 @@ def run(args) -> int:
     print("\n".join("  " + line for line in replay_text.splitlines() if line.strip() and "rerun" not in line))
 
     t0 = time.perf_counter()
-    rrd = _write_demo_rrd(out / "demo.rrd", processed, replay_dir, trajectory.parent, table, replayed)
+    rrd = _write_demo_rrd(out / "demo.rrd", processed, DEMO_SCENARIO, replay_dir, trajectory.parent, table, replayed)
     timings.append(("demo.rrd", time.perf_counter() - t0))
 
     total = time.perf_counter() - t_start
@@ -173,22 +173,26 @@ def replay_trajectory(processed: list[tuple[str, Path]], folder: Path) -> tuple[
     return name, folder / "jaw_pose.parquet", (float(time_s[a]), float(time_s[b - 1]))
 
 
-def _write_demo_rrd(path: Path, processed: list[tuple[str, Path]], replay_dir: Path, trajectory_dir: Path,
-                    workspace_table: str, replayed: str | None = None) -> Path:
-    """demo.rrd from what the steps wrote: each process.rrd, replay.parquet, the pooled table (text)."""
+def _write_demo_rrd(path: Path, processed: list[tuple[str, Path]], scenario_file: Path, replay_dir: Path,
+                    trajectory_dir: Path, workspace_table: str, replayed: str | None = None) -> Path:
+    """demo.rrd from what the steps wrote: each process.rrd, replay.parquet (replayed with the
+    scenario in `scenario_file`: its robot and contact point), the pooled table (text)."""
     import json
 
     import pandas as pd
 
     from replay.robot import load_robot
+    from replay.scenario import load_scenario
 
     from .rerun_log.compose import robot_run_from_table, write_demo_recording
     from .tables import read_jaw_pose
 
-    robot = load_robot(DATA_DIR / "robot.toml")
+    scenario = load_scenario(scenario_file)
+    robot = load_robot(scenario.robot_file)
     metrics = json.loads((replay_dir / "metrics.json").read_text())
     table = pd.read_parquet(replay_dir / "replay.parquet")
-    run = robot_run_from_table(table, metrics.get("surface_z_m"), source=str(replay_dir / "replay.parquet"))
+    run = robot_run_from_table(table, metrics.get("surface_z_m"), scenario.contact_point,
+                               source=str(replay_dir / "replay.parquet"))
     # The replay starts at the trajectory's first sample: robot time t is capture time t0 + t - t_sim0.
     traj_time, _ = read_jaw_pose(trajectory_dir / "jaw_pose.parquet")
     offset = float(traj_time[0] - run.time_s[0])

@@ -129,13 +129,31 @@ def test_demo_rrd_robot_replays_the_first_subjects_chewing_in_step(demo_run):
     assert "/workspace/pooled" in e
 
 
+def test_demo_rrd_draws_the_scenarios_robot(demo_run, tmp_path):
+    # a scenario with its own robot file: demo.rrd draws that robot, not data/robot.toml's
+    from replay.robot import load_robot
+
+    out, _, _ = demo_run
+    robot_file = tmp_path / "robot.toml"
+    robot_file.write_text((demo.DATA_DIR / "robot.toml").read_text().replace("radius_m = 0.12 ", "radius_m = 0.13 ", 1))
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text(f'robot_file = "{robot_file}"\n' + demo.DEMO_SCENARIO.read_text())
+    first = _subjects(out)[0]
+    path = demo._write_demo_rrd(tmp_path / "demo.rrd", [(first, out / "processed" / first)], scenario,
+                                out / "replay", out / "trajectory", "table")
+    joints = np.array(read_rrd(path)["/robot/base/joints"].static["Points3D:positions"], dtype=float)
+    expected = load_robot(robot_file).base_points
+    assert not np.allclose(expected, load_robot().base_points)
+    np.testing.assert_allclose(joints.reshape(-1, 3), expected, atol=1e-6)
+
+
 CHILD = pause_after("pipeline.rerun_log.compose:log_text", """
     from pathlib import Path
     from pipeline import demo
     out = Path(sys.argv[1])
     names = sorted(p.name for p in (out / "processed").iterdir())
-    demo._write_demo_rrd(out / "demo.rrd", [(n, out / "processed" / n) for n in names], out / "replay",
-                         out / "trajectory", "pooled table")
+    demo._write_demo_rrd(out / "demo.rrd", [(n, out / "processed" / n) for n in names], demo.DEMO_SCENARIO,
+                         out / "replay", out / "trajectory", "pooled table")
 """)
 
 
