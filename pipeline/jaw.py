@@ -64,8 +64,6 @@ CONVENTION = (
     "rotation about y, the opposite sign of the paper's Table III (opening -14 deg)"
 )
 
-POSE_COLUMNS = ("x", "y", "z", "rx", "ry", "rz")
-
 
 @dataclass(frozen=True)
 class BodyTemplates:

@@ -39,30 +39,19 @@ from replay.scenario import Scenario, finite_or_none, load_scenario
 from replay.simulate import RunResult, simulate, trajectory_reference
 
 from .files import write_json, write_parquet
-from .tables import read_jaw_pose, read_workspace_csv
+from .tables import pose_to_columns, read_jaw_pose, read_workspace_csv
 
-AXES = ("x", "y", "z", "rx", "ry", "rz")
 #: The metrics DESIGN.md lists for metrics.json, in its order, then the run's own.
 DESIGN_METRICS = ("steady_state_error_n", "overshoot_pct", "settling_time_s", "rms_error_n", "peak_force_n",
                   "sim_seconds", "wall_seconds")
 
 
-def _pose_columns(prefix: str, pose: np.ndarray) -> dict[str, np.ndarray]:
-    cols = {}
-    for k, axis in enumerate(AXES):
-        if k < 3:
-            cols[f"{prefix}{axis}_mm"] = pose[:, k] * 1e3
-        else:
-            cols[f"{prefix}{axis}_deg"] = np.degrees(pose[:, k])
-    return cols
-
-
 def replay_table(result: RunResult) -> tuple[pd.DataFrame, dict[str, str]]:
     """replay.parquet's table (mm, degrees, N) and the unit of each column."""
     cols: dict[str, np.ndarray] = {"time_s": result.time}
-    cols.update(_pose_columns("", result.pose))
-    cols.update(_pose_columns("ref_", result.pose_ref))
-    cols.update(_pose_columns("mod_", result.pose_mod))
+    cols.update(pose_to_columns(result.pose))
+    cols.update(pose_to_columns(result.pose_ref, "ref_"))
+    cols.update(pose_to_columns(result.pose_mod, "mod_"))
     for i in range(6):
         cols[f"leg_length_{i + 1}_mm"] = result.leg_lengths[:, i] * 1e3
     for i in range(6):

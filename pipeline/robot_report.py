@@ -19,8 +19,8 @@ from replay.limits import LIMITS, check_limits
 from replay.robot import Robot, load_robot
 
 from .paths import DATA_DIR
+from .tables import DOF
 
-DOF_NAMES = ("x", "y", "z", "rx", "ry", "rz")
 
 
 def box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -91,7 +91,7 @@ def _angles(rad: np.ndarray) -> str:
 
 def _box_text(lo: np.ndarray, hi: np.ndarray) -> str:
     parts = []
-    for i, name in enumerate(DOF_NAMES):
+    for i, name in enumerate(DOF):
         scale, unit = (1e3, "mm") if i < 3 else (np.degrees(1.0), "deg")
         parts.append(f"{name} {lo[i] * scale:+g}..{hi[i] * scale:+g} {unit}")
     return ", ".join(parts)

@@ -30,9 +30,18 @@ from .files import atomic_path, parquet_metadata, read_parquet, write_parquet
 MARKER_COLUMNS = ("frame", "time_s", "marker", "x_m", "y_m", "z_m", "reproj_px", "n_views")
 MARKER_UNITS = {"frame": "1", "time_s": "s", "marker": "1", "x_m": "m", "y_m": "m", "z_m": "m",
                 "reproj_px": "px", "n_views": "1"}
-POSE_COLUMNS = ("time_s", "x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg")
-POSE_UNITS = {"time_s": "s", "x_mm": "mm", "y_mm": "mm", "z_mm": "mm",
-              "rx_deg": "deg", "ry_deg": "deg", "rz_deg": "deg"}
+#: A pose's six DOF in the order of its (N, 6) arrays: translations (m; mm in tables), then
+#: rotations (rad; degrees in tables).
+DOF = ("x", "y", "z", "rx", "ry", "rz")
+
+
+def pose_columns(prefix: str = "") -> tuple[str, ...]:
+    """A pose's table columns: <prefix>x_mm, y_mm, z_mm, rx_deg, ry_deg, rz_deg."""
+    return tuple(f"{prefix}{d}_mm" for d in DOF[:3]) + tuple(f"{prefix}{d}_deg" for d in DOF[3:])
+
+
+POSE_COLUMNS = ("time_s", *pose_columns())
+POSE_UNITS = {"time_s": "s"} | {c: c.rsplit("_", 1)[1] for c in pose_columns()}
 WORKSPACE_COLUMNS = POSE_COLUMNS[1:]
 WORKSPACE_ROWS = ("min", "max")
 
@@ -97,14 +106,22 @@ def read_markers(path: str | os.PathLike) -> MarkerTrajectories:
 
 # --- jaw pose ------------------------------------------------------------------------------
 
+def pose_to_columns(pose: np.ndarray, prefix: str = "") -> dict[str, np.ndarray]:
+    """Pose (F, 6) m, rad -> its table columns (pose_columns(prefix)), mm and degrees."""
+    pose = np.asarray(pose, dtype=float)
+    values = np.hstack([pose[:, :3] * 1e3, np.degrees(pose[:, 3:])])
+    return dict(zip(pose_columns(prefix), values.T))
+
+
+def pose_from_columns(table: pd.DataFrame, prefix: str = "") -> np.ndarray:
+    """A table's pose_columns(prefix) (mm, degrees) -> pose (F, 6) m, rad (KeyError if absent)."""
+    v = table[list(pose_columns(prefix))].to_numpy(dtype=float)
+    return np.hstack([v[:, :3] * 1e-3, np.radians(v[:, 3:])])
+
+
 def pose_to_frame(time_s: np.ndarray, pose: np.ndarray) -> pd.DataFrame:
     """time (F,) s and pose (F, 6) m, rad -> the jaw-pose table (mm, degrees)."""
-    pose = np.asarray(pose, dtype=float)
-    return pd.DataFrame({
-        "time_s": np.asarray(time_s, dtype=float),
-        "x_mm": pose[:, 0] * 1e3, "y_mm": pose[:, 1] * 1e3, "z_mm": pose[:, 2] * 1e3,
-        "rx_deg": np.degrees(pose[:, 3]), "ry_deg": np.degrees(pose[:, 4]), "rz_deg": np.degrees(pose[:, 5]),
-    })
+    return pd.DataFrame({"time_s": np.asarray(time_s, dtype=float), **pose_to_columns(pose)})
 
 
 def pose_from_frame(table: pd.DataFrame, source: str = "jaw pose table") -> tuple[np.ndarray, np.ndarray]:
@@ -112,8 +129,7 @@ def pose_from_frame(table: pd.DataFrame, source: str = "jaw pose table") -> tupl
     absent = [c for c in POSE_COLUMNS if c not in table.columns]
     if absent:
         raise InputError(f"{source}: missing columns {', '.join(absent)}")
-    v = table[list(POSE_COLUMNS)].to_numpy(dtype=float)
-    return v[:, 0], np.hstack([v[:, 1:4] * 1e-3, np.radians(v[:, 4:7])])
+    return table["time_s"].to_numpy(dtype=float), pose_from_columns(table)
 
 
 def write_jaw_pose(path: str | os.PathLike, time_s: np.ndarray, pose: np.ndarray,

@@ -24,7 +24,8 @@ from ..errors import InputError
 from . import blueprint as bp
 from .capture import entity
 from .recording import recording
-from .reconstruction import ROTATION, TRANSLATION, log_text
+from ..tables import pose_from_columns
+from .reconstruction import log_text
 from .robot import RobotRun, log_robot_run
 
 
@@ -73,19 +74,12 @@ def copy_recording(rec: rr.RecordingStream, source: str | os.PathLike, root: str
     return CopiedSession(label, root, sorted(cameras), eye)
 
 
-def _pose(table: pd.DataFrame, prefix: str) -> np.ndarray:
-    """(N, 6) pose in m and rad from replay.parquet's <prefix>x_mm ... <prefix>rz_deg columns."""
-    mm = table[[prefix + c for c in TRANSLATION]].to_numpy(float) * 1e-3
-    deg = table[[prefix + c for c in ROTATION]].to_numpy(float)
-    return np.hstack([mm, np.radians(deg)])
-
-
 def robot_run_from_table(table: pd.DataFrame, contact_z: float | None = None,
                          contact_point: np.ndarray | None = None, source: str = "replay.parquet") -> RobotRun:
     """A RobotRun from replay.parquet (pipeline.replay_run.replay_table's columns: time_s; x_mm ...
     rz_deg, ref_*, mod_*; leg_length_<i>_mm, leg_force_<i>_n; force_n, force_ref_n; gain)."""
     try:
-        pose, ref, mod = _pose(table, ""), _pose(table, "ref_"), _pose(table, "mod_")
+        pose, ref, mod = (pose_from_columns(table, prefix) for prefix in ("", "ref_", "mod_"))
         lengths = table[[f"leg_length_{i}_mm" for i in range(1, 7)]].to_numpy(float) * 1e-3
         forces = table[[f"leg_force_{i}_n" for i in range(1, 7)]].to_numpy(float)
         force, force_ref = table["force_n"].to_numpy(float), table["force_ref_n"].to_numpy(float)

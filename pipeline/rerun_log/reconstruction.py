@@ -23,13 +23,13 @@ import pandas as pd
 import rerun as rr
 from scipy.spatial.transform import Rotation
 
+from ..tables import pose_columns
 from .capture import entity
 from .common import BONE_COLOR, MANDIBLE_COLOR, RAW_ALPHA, capture_indexes, log_series_style, rgb, send_scalars
 from .meshes import Mesh
 
-TRANSLATION = ("x_mm", "y_mm", "z_mm")
-ROTATION = ("rx_deg", "ry_deg", "rz_deg")
-DOF = TRANSLATION + ROTATION
+DOF = pose_columns()
+TRANSLATION, ROTATION = DOF[:3], DOF[3:]
 AXIS_COLORS = ((220, 50, 50), (50, 170, 50), (50, 90, 220))
 
 
