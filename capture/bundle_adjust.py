@@ -15,15 +15,7 @@ import numpy as np
 from scipy.sparse import csr_matrix, issparse
 from scipy.spatial.transform import Rotation
 
-
-def _distort(xn: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Brown-Conrady distortion of normalised points (n, 2) with per-point coefficients d (n, 5)."""
-    x, y = xn[:, 0], xn[:, 1]
-    k1, k2, p1, p2, k3 = d.T
-    r2 = x * x + y * y
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    return np.stack([x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-                     y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y], axis=-1)
+from .camera import distort
 
 
 @dataclass
@@ -75,7 +67,7 @@ class BundleProblem:
         Xc = np.einsum("nij,nj->ni", Rc[self.cam], Xw) + tc[self.cam]
         xn = Xc[:, :2] / Xc[:, 2:3]
         focal, dist = self.intrinsics(cams[self.cam])
-        uv = _distort(xn, dist) * focal[:, 0:2] + focal[:, 2:4]
+        uv = distort(xn, dist) * focal[:, 0:2] + focal[:, 2:4]
         return (uv - self.uv).ravel()
 
     def jacobian(self, x: np.ndarray, step: float = 1e-7) -> csr_matrix:

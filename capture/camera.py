@@ -18,6 +18,20 @@ from .errors import InputError
 from .tomlfile import read_toml, toml_value
 
 
+def distort(xn: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Brown-Conrady lens distortion (OpenCV's model) of normalised image coordinates xn
+    (..., 2); dist (..., 5) k1 k2 p1 p2 k3, broadcast against xn's leading axes (one camera's
+    (5,), or per point, or per camera as (C, 1, 5) for points (C, M, 2))."""
+    d = np.asarray(dist)
+    k1, k2, p1, p2, k3 = (d[..., i] for i in range(5))
+    x, y = xn[..., 0], xn[..., 1]
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([xd, yd], axis=-1)
+
+
 @dataclass
 class Camera:
     """One calibrated camera.
@@ -74,17 +88,15 @@ class Camera:
         with np.errstate(divide="ignore", invalid="ignore"):
             xn = pc[..., :2] / z[..., None]
         xn = np.where((z > 0)[..., None], xn, np.nan)
+        return self.pixels_of_normalized(xn)
+
+    def pixels_of_normalized(self, xn: np.ndarray) -> np.ndarray:
+        """Distorted pixels (..., 2) of undistorted normalised image coordinates (..., 2)."""
         return self.distort_normalized(xn) @ self.K[:2, :2].T + self.K[:2, 2]
 
     def distort_normalized(self, xn: np.ndarray) -> np.ndarray:
         """Apply the lens distortion to normalised image coordinates (..., 2)."""
-        k1, k2, p1, p2, k3 = self.dist[:5]
-        x, y = xn[..., 0], xn[..., 1]
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        return np.stack([xd, yd], axis=-1)
+        return distort(xn, self.dist[:5])
 
     def undistort_pixels(self, pixels: np.ndarray) -> np.ndarray:
         """Distorted pixels (..., 2) to normalised, undistorted image coordinates (..., 2)."""

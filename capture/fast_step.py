@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import fast_step_kernel as kernel
-from .camera import Rig
+from .camera import Rig, distort
 from .jit import use_compiled
 from .triangulate import RigGeometry, linear_points, undistort
 
@@ -106,11 +106,8 @@ def project_all(setup: FastStepSetup, points: np.ndarray) -> tuple[np.ndarray, n
     depth = pc[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
         x, y = pc[..., 0] / depth, pc[..., 1] / depth
-    k1, k2, p1, p2, k3 = (setup.dist[:, i:i + 1] for i in range(5))
-    r2 = x * x + y * y
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    distorted = distort(np.stack([x, y], axis=-1), setup.dist[:, None])
+    xd, yd = distorted[..., 0], distorted[..., 1]
     K = setup.K
     u = K[:, 0, 0, None] * xd + K[:, 0, 1, None] * yd + K[:, 0, 2, None]
     v = K[:, 1, 1, None] * yd + K[:, 1, 2, None]

@@ -133,7 +133,7 @@ def sphere_discs(camera: Camera, points: np.ndarray, radii: np.ndarray) -> tuple
     xn = pc[..., :2] / pc[..., 2:3]
     rho = np.tan(np.arcsin(np.clip(radii / dist, 0, 0.99)))
     J = distortion_jacobian(camera, xn)
-    centre = camera.distort_normalized(xn) @ camera.K[:2, :2].T + camera.K[:2, 2]
+    centre = camera.pixels_of_normalized(xn)
     radius_px = rho * np.sqrt(np.abs(np.linalg.det(J)))
     shape = np.linalg.inv(J) / rho[..., None, None]
     bad = pc[..., 2] <= 0
@@ -243,7 +243,7 @@ def draw_board(frame: np.ndarray, camera: Camera, rays: np.ndarray, board: Board
     outline = board.outline @ R_cb.T + t_cb
     if np.any(outline[:, 2] <= 0):
         return False
-    pix = camera.distort_normalized(outline[:, :2] / outline[:, 2:3]) @ camera.K[:2, :2].T + camera.K[:2, 2]
+    pix = camera.pixels_of_normalized(outline[:, :2] / outline[:, 2:3])
     x0, y0 = np.floor(pix.min(0)).astype(int) - 3
     x1, y1 = np.ceil(pix.max(0)).astype(int) + 4
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, camera.width), min(y1, camera.height)
