@@ -127,13 +127,13 @@ def levenberg_marquardt(fun, jac, x0: np.ndarray, max_iter: int = 50, rtol: floa
         while True:
             try:
                 step = np.linalg.solve(H + lam * np.diag(d), -g)
-            except np.linalg.LinAlgError:
-                lam *= 10
-                continue
-            r_new = fun(x + step)
-            cost_new = r_new @ r_new
-            if np.isfinite(cost_new) and cost_new <= cost:
-                break
+            except np.linalg.LinAlgError:  # singular at this damping: damp more, within the same bound
+                step = None
+            if step is not None:
+                r_new = fun(x + step)
+                cost_new = r_new @ r_new
+                if np.isfinite(cost_new) and cost_new <= cost:
+                    break
             lam *= 10
             if lam > 1e12:
                 return x

@@ -161,3 +161,23 @@ def test_levenberg_marquardt_agrees_with_scipy():
     ours = levenberg_marquardt(fun, jac, x0)
     ref = least_squares(fun, x0, jac=jac, xtol=1e-14, ftol=1e-14).x
     np.testing.assert_allclose(ours, ref, rtol=1e-7, atol=1e-9)
+
+
+def test_levenberg_marquardt_stops_when_every_solve_fails(monkeypatch):
+    """A system that stays singular however it is damped ends the solve at its start point
+    (the damping bound), instead of damping for ever."""
+    import capture.bundle_adjust as ba
+
+    calls = []
+
+    def singular(*args):
+        calls.append(1)
+        if len(calls) > 1000:
+            raise AssertionError("the solver kept damping past its bound")
+        raise np.linalg.LinAlgError("singular matrix")
+
+    monkeypatch.setattr(ba.np.linalg, "solve", singular)
+    x0 = np.array([1.0, 2.0])
+    x = levenberg_marquardt(lambda p: p - 3.0, lambda p: np.eye(2), x0)
+    np.testing.assert_array_equal(x, x0)
+    assert len(calls) < 20
