@@ -106,17 +106,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+class ViewerUnavailable(InputError, RuntimeError):
+    """This machine cannot run the Rerun viewer (no viewer binary, no graphics adapter such as
+    a Vulkan driver, or it did not start): the user's environment, not a bug, so exit 2."""
+
+
 @contextlib.contextmanager
 def headless_viewer(timeout_s: float = 30.0, window_size: str = "1280x720") -> Iterator[object]:
     """A headless native viewer on 127.0.0.1, yielded as a connected `ViewerClient`; stopped after.
 
-    Raises RuntimeError when no viewer binary or graphics adapter is available.
+    Raises ViewerUnavailable when no viewer binary or graphics adapter is available.
     """
     from rerun.experimental import ViewerClient
 
     exe = viewer_executable()
     if exe is None:
-        raise RuntimeError("no Rerun viewer binary")
+        raise ViewerUnavailable("no Rerun viewer binary found beside this Python (reinstall rerun-sdk)")
     port = free_port()
     env = dict(os.environ, RUST_LOG=os.environ.get("RUST_LOG", "warn"))
     log = tempfile.TemporaryFile()  # not a pipe: a full pipe would block the viewer
@@ -132,7 +137,8 @@ def headless_viewer(timeout_s: float = 30.0, window_size: str = "1280x720") -> I
             if proc.poll() is not None:
                 log.seek(0)
                 err = log.read().decode(errors="replace")
-                raise RuntimeError(f"the headless viewer exited ({proc.returncode}): {err.strip()[-500:]}")
+                raise ViewerUnavailable(f"the headless viewer exited ({proc.returncode}; a Vulkan driver is needed, "
+                                        f"e.g. Debian's mesa-vulkan-drivers): {' '.join(err.split())[-300:]}")
             try:
                 with socket.create_connection(("127.0.0.1", port), timeout=0.2):
                     pass
@@ -141,7 +147,7 @@ def headless_viewer(timeout_s: float = 30.0, window_size: str = "1280x720") -> I
             except Exception:
                 client = None
                 if time.monotonic() > deadline:
-                    raise RuntimeError("the headless viewer did not answer") from None
+                    raise ViewerUnavailable(f"the headless viewer did not answer within {timeout_s:g} s") from None
                 time.sleep(0.1)
         yield client
     finally:

@@ -234,13 +234,24 @@ def test_viewer_draws_3d_series_and_video(viewer, small_recording):
 
 # ---- jawlab view ---------------------------------------------------------------------
 
+def _replace_view_popen(monkeypatch, view, popen) -> None:
+    """Popen replaced for pipeline.view alone (the subprocess module itself stays whole: the
+    command layer runs git for the provenance record before the viewer starts)."""
+    import subprocess
+    import types
+
+    monkeypatch.setattr(view, "subprocess", types.SimpleNamespace(
+        Popen=popen, TimeoutExpired=subprocess.TimeoutExpired, DEVNULL=subprocess.DEVNULL,
+        STDOUT=subprocess.STDOUT, PIPE=subprocess.PIPE))
+
+
 def test_view_without_a_display_says_what_to_do(small_recording, monkeypatch, capsys):
     from pipeline import view
     from pipeline.cli import main
 
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    monkeypatch.setattr(view.subprocess, "Popen", lambda *a, **k: pytest.fail("no viewer may start headless"))
+    _replace_view_popen(monkeypatch, view, lambda *a, **k: pytest.fail("no viewer may start headless"))
     path, _ = small_recording
     assert main(["view", str(path)]) == 0
     out = capsys.readouterr().out
@@ -253,7 +264,7 @@ def test_view_with_a_display_starts_the_viewer_on_the_file(small_recording, monk
 
     started = []
     monkeypatch.setenv("DISPLAY", ":99")
-    monkeypatch.setattr(view.subprocess, "Popen", lambda cmd, **k: started.append(cmd))
+    _replace_view_popen(monkeypatch, view, lambda cmd, **k: started.append(cmd))
     path, _ = small_recording
     assert main(["view", str(path)]) == 0
     assert len(started) == 1 and started[0][-1] == str(path) and Path(started[0][0]).name.startswith("rerun")
