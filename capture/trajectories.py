@@ -6,6 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from jawcore.errors import InputError
+
+# A stated rate this far (relative) from the time column's is a contradiction, not rounding.
+RATE_TOLERANCE = 0.01
 
 @dataclass
 class MarkerTrajectories:
@@ -52,6 +56,23 @@ class MarkerTrajectories:
             tuple(names), self.time_s, self.positions[:, idx], self.reproj_px[:, idx],
             self.n_views[:, idx], self.rate_hz,
         )
+
+
+def check_rate(rate_hz: float, time_s: np.ndarray, source: str) -> float:
+    """The frame rate (Hz) a record states, refused (InputError naming `source`) when it is not a
+    positive number or contradicts the record's time column (F,) s: every window and cutoff in
+    samples would silently mean another duration. The median step allows dropped frames."""
+    rate = float(rate_hz)
+    if not np.isfinite(rate) or rate <= 0:
+        raise InputError(f"{source}: no valid frame rate ({rate_hz!r})")
+    steps = np.diff(np.asarray(time_s, dtype=float))
+    steps = steps[np.isfinite(steps) & (steps > 0)]
+    if steps.size:
+        from_time = 1.0 / float(np.median(steps))
+        if abs(from_time - rate) > RATE_TOLERANCE * rate:
+            raise InputError(f"{source}: the frame rate it states, {rate:g} Hz, contradicts its time column "
+                             f"(a frame every {1e3 / from_time:.4g} ms: {from_time:.6g} Hz)")
+    return rate
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from capture.markerset import MarkerSet
-from capture.trajectories import MarkerTrajectories
+from capture.trajectories import MarkerTrajectories, check_rate
 from jawcore import provenance
 from jawcore.errors import InputError
 
@@ -252,9 +252,7 @@ def run_stages(loaded: LoadedInput, config: ProcessingConfig,
     n = markers.n_frames
     if n < 2:
         raise InputError(f"{source}: {n} frame(s): nothing to process")
-    rate = float(markers.rate_hz)
-    if not np.isfinite(rate) or rate <= 0:
-        raise InputError(f"{source}: no valid frame rate")
+    rate = check_rate(markers.rate_hz, markers.time_s, source)
     time_s = markers.time_s
 
     stage(f"{source}: the rest segment")

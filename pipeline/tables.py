@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from capture.trajectories import MarkerTrajectories
+from capture.trajectories import MarkerTrajectories, check_rate
 from jawcore import provenance
 from jawcore.errors import InputError
 
@@ -106,7 +106,11 @@ def read_markers(path: str | os.PathLike) -> MarkerTrajectories:
     markers = markers_from_frame(table, str(path))
     rate = parquet_metadata(path).get("rate_hz")
     if rate:
-        markers.rate_hz = float(rate)
+        try:
+            markers.rate_hz = float(rate)
+        except ValueError:
+            raise InputError(f"{path}: its rate_hz metadata {rate!r} is not a number") from None
+        check_rate(markers.rate_hz, markers.time_s, str(path))
     return markers
 
 

@@ -181,7 +181,8 @@ def open_and_wait(client, path: Path, timeout_s: float = 60.0):
         if not state.loading and state.views and (state.active_recording in opened or not opened):
             return state
         if time.monotonic() > deadline:
-            raise RuntimeError(f"the viewer still loads {path} after {timeout_s} s: {state.loading}")
+            raise ViewerUnavailable(f"{path}: the viewer had not finished loading it after {timeout_s:g} s "
+                                    f"({state.loading}); a machine this slow cannot take the screenshot")
         time.sleep(0.1)
 
 
