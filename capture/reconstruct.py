@@ -228,12 +228,13 @@ def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfi
             tracker.update([detector(image).centres for detector, image in zip(detectors, images)])
         elif not fast:
             # the reference path: each window searched on its own (capture.detect)
-            tracker.update([detector.windows(image, points, radius).centres
-                            for detector, image, points, radius in zip(detectors, images, plan.points, plan.radius)])
+            tracker.update([detector.windows(image, points, radius, size).centres for detector, image, points, radius, size
+                            in zip(detectors, images, plan.points, plan.radius, plan.marker_px)])
         else:
-            blobs = window_blobs(images, plan.points, plan.radius, detect)
+            blobs = window_blobs(images, plan.points, plan.radius, plan.marker_px, detect)
             if blobs.mixed:
-                tracker.update([d.centres for d in window_detections(images, plan.points, plan.radius, blobs, detect)])
+                tracker.update([d.centres for d in window_detections(images, plan.points, plan.radius, plan.marker_px,
+                                                                     blobs, detect)])
             else:
                 tracker.update_windows(blobs.centres)
         count += 1
@@ -324,7 +325,7 @@ def warm_up() -> float:
     config = load_reconstruct_config()
     image = np.zeros((64, 64), np.uint8)
     image[30:35, 30:35] = 200
-    window_blobs([image, image], np.full((2, 1, 2), 32.0), np.full((2, 1), 10.0), config.detect)
+    window_blobs([image, image], np.full((2, 1, 2), 32.0), np.full((2, 1), 10.0), np.full((2, 1), 3.0), config.detect)
     K = [[100.0, 0.0, 32.0], [0.0, 100.0, 32.0], [0.0, 0.0, 1.0]]
     rig = Rig([Camera("a", 64, 64, K), Camera("b", 64, 64, K, t=np.array([0.1, 0.0, 0.0]))])
     setup = FastStepSetup.of(rig, config.track, 1e-3, 3.0)

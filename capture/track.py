@@ -104,10 +104,11 @@ class _State:
 class SearchPlan:
     """Where to look in the next frame: a window about each marker's predicted position
     in each camera, points (C, M, 2) distorted px and radius (C, M) px (NaN: no window);
-    blobs whose box centre lies further from every point are of no use."""
+    blobs whose centre lies further from every point are of no use."""
 
     points: np.ndarray
     radius: np.ndarray
+    marker_px: np.ndarray   # (C, M) px: each marker's image radius there, from its predicted distance
 
 
 class MarkerTracker:
@@ -138,6 +139,7 @@ class MarkerTracker:
         self._F = [[fundamental_matrix(a, b) for b in rig] for a in rig]
         self._max_swing = np.deg2rad(config.max_swing_deg)
         self._centres = np.stack([cam.center for cam in rig])
+        self._marker_radius = np.asarray(marker_set.diameters, dtype=float) / 2
         self._bodies = marker_set.body_indices()
         self._labels: list[np.ndarray] = []
         self._pending: list[_Views] = []  # frames before identification
@@ -181,7 +183,8 @@ class MarkerTracker:
         predicted, px, uv, radius = search_windows(self._fast, state.position, state.velocity, state.age, margin_px,
                                                    self._compiled)
         self._planned = (self.n_frames, predicted, uv)
-        return SearchPlan(px, radius)
+        distance = np.linalg.norm(predicted[None] - self._centres[:, None], axis=-1)       # (C, M)
+        return SearchPlan(px, radius, self._focal[:, None] * self._marker_radius[None] / distance)
 
     def update_windows(self, centres: np.ndarray) -> None:
         """One frame whose detections are the blobs found in the windows of `search_plan`:

@@ -26,24 +26,13 @@ from functools import lru_cache
 import numpy as np
 
 from . import windows_kernel as kernel
-from .detect import DetectConfig, Detections, unique_rows, window_rows
+from .detect import FIELDS, DetectConfig, Detections, unique_rows, window_rows
 from .windows_kernel import BLOB, MIXED, NONE  # noqa: F401 (the window status, re-exported)
-
-#: A window's blob is measured here when it is plainly one round blob: its pixels above
-#: the threshold fill at least this much of their bounding box (a disc 0.79; two touching
-#: discs side by side also 0.79, but elongated 2.2; diagonal ones 0.5) ...
-CLEAN_FILL = 0.6
-#: ... and the ratio of the principal axes of its intensity is at most this (two touching
-#: discs: 2.2; a marker blurred by its motion over the exposure: below 1.5).
-CLEAN_ELONGATION = 2.0
-
 
 @dataclass
 class WindowBlobs:
-    """What `window_blobs` found: rows (C, K, 5) x, y, area, peak, contrast of each window's
-    one blob (NaN where none; the contrast is the peak over the threshold when that alone
-    passes `min_contrast`, else over the darkest pixel about the blob); status (C, K) NONE,
-    BLOB or MIXED."""
+    """What `window_blobs` found: rows (C, K, len(capture.detect.FIELDS)) of each window's
+    one blob (NaN where none); status (C, K) NONE, BLOB or MIXED."""
 
     rows: np.ndarray
     status: np.ndarray
@@ -58,36 +47,38 @@ class WindowBlobs:
         return bool((self.status == MIXED).any())
 
 
-def window_blobs(images: Sequence[np.ndarray], points: np.ndarray, radius: np.ndarray,
+def window_blobs(images: Sequence[np.ndarray], points: np.ndarray, radius: np.ndarray, marker_px: np.ndarray,
                  config: DetectConfig) -> WindowBlobs:
-    """The one blob of every window about `points` (C, K, 2) px with `radius` (C, K) px in
-    `images` (C grey (H, W) uint8), by the compiled kernel, one call per image; see the
-    module docstring."""
+    """The one blob of every window about `points` (C, K, 2) px with `radius` (C, K) px, the
+    markers' image radii there `marker_px` (C, K) px, in `images` (C grey (H, W) uint8), by
+    the compiled kernel, one call per image; see the module docstring."""
     n_cams, n_win = points.shape[:2]
-    rows = np.empty((n_cams, n_win, 5))
+    rows = np.empty((n_cams, n_win, len(FIELDS)))
     status = np.empty((n_cams, n_win), np.int8)
     points = np.ascontiguousarray(points, dtype=float)
     radius = np.ascontiguousarray(np.broadcast_to(radius, (n_cams, n_win)), dtype=float)
+    marker_px = np.ascontiguousarray(np.broadcast_to(marker_px, (n_cams, n_win)), dtype=float)
     params = _kernel_params(config)
     for c, image in enumerate(images):
         if image.flags.writeable:
             # one compiled variant for decoded frames (read-only) and any other image
             image = image.view()
             image.flags.writeable = False
-        kernel.measure_windows(image, points[c], radius[c], params, status[c], rows[c])
+        kernel.measure_windows(image, points[c], radius[c], marker_px[c], params, status[c], rows[c])
     return WindowBlobs(rows, status)
 
 
 @lru_cache(maxsize=8)
 def _kernel_params(config: DetectConfig) -> np.ndarray:
     """The settings measure_windows takes, in its order."""
-    params = np.array([config.min_threshold, config.relative_threshold, config.min_contrast, config.min_area_px,
-                       config.max_area_px, config.roi_margin_px, CLEAN_FILL, CLEAN_ELONGATION], dtype=float)
+    params = np.array([config.min_contrast, config.edge_fraction, config.min_area_px, config.max_area_px,
+                       config.max_elongation, config.min_threshold, config.ring_factor, config.ring_gap_px],
+                      dtype=float)
     params.flags.writeable = False
     return params
 
 
-def window_detections(images: Sequence[np.ndarray], points: np.ndarray, radius: np.ndarray,
+def window_detections(images: Sequence[np.ndarray], points: np.ndarray, radius: np.ndarray, marker_px: np.ndarray,
                       blobs: WindowBlobs, config: DetectConfig) -> list[Detections]:
     """Every blob found in each camera's windows: the measured ones, and those of the MIXED
     windows by the per-window method (capture.detect.window_rows); a blob whole in two
@@ -96,6 +87,7 @@ def window_detections(images: Sequence[np.ndarray], points: np.ndarray, radius: 
     for c, image in enumerate(images):
         rows = [tuple(r) for r in blobs.rows[c][blobs.status[c] == BLOB].tolist()]
         for k in np.flatnonzero(blobs.status[c] == MIXED).tolist():
-            rows += window_rows(image, config, float(points[c, k, 0]), float(points[c, k, 1]), float(radius[c, k]))
+            rows += window_rows(image, config, float(points[c, k, 0]), float(points[c, k, 1]), float(radius[c, k]),
+                                float(marker_px[c, k]))
         out.append(Detections.from_rows(unique_rows(rows)))
     return out

@@ -54,21 +54,22 @@ def test_window_blobs_as_the_per_window_method(config):
         points.append(np.vstack([centres, rng.uniform([0, 0], [1280, 720], (20, 2))]) + rng.normal(0, 8, (60, 2)))
         radius.append(rng.uniform(5, 95, 60))
     points, radius = np.stack(points), np.stack(radius)
+    marker_px = rng.uniform(3, 9, radius.shape)          # the expected image radius, near or off the true
     points[0, :3] = np.nan
     radius[1, 3] = np.nan
     radius[2, 4] = 400.0          # larger than the image: the per-window method
-    blobs = window_blobs(images, points, radius, config.detect)
+    blobs = window_blobs(images, points, radius, marker_px, config.detect)
     assert {NONE, BLOB, MIXED} <= set(blobs.status.ravel().tolist())
     for c, image in enumerate(images):
         for k in range(points.shape[1]):
             if not np.isfinite(points[c, k]).all() or not np.isfinite(radius[c, k]):
                 assert blobs.status[c, k] == NONE
                 continue
-            ref = window_rows(image, config.detect, *points[c, k], radius[c, k])
+            ref = window_rows(image, config.detect, *points[c, k], radius[c, k], marker_px[c, k])
             if blobs.status[c, k] == BLOB:
                 # one blob, measured as the reference measures it
                 assert len(ref) == 1, (c, k)
-                np.testing.assert_allclose(blobs.rows[c, k, :4], ref[0][:4], rtol=0, atol=1e-9)
+                np.testing.assert_allclose(blobs.rows[c, k], ref[0], rtol=0, atol=1e-9)
             elif blobs.status[c, k] == NONE:
                 assert ref == [], (c, k)
 

@@ -129,7 +129,7 @@ def test_windows_find_the_same_markers_as_the_whole_image(config):
     detector = MarkerDetector(config)
     whole = detector(image)
     predicted = truth + rng.normal(0, 3, truth.shape)
-    near = detector.windows(image, predicted, np.full(len(truth), 25.0))
+    near = detector.windows(image, predicted, np.full(len(truth), 25.0), np.full(len(truth), 6.0))
     _, from_near = match_errors(near.centres, truth)
     assert len(near) == len(truth) and from_near.max() < 0.05
     # the same centres as the whole-image search (its threshold comes from another
@@ -137,7 +137,7 @@ def test_windows_find_the_same_markers_as_the_whole_image(config):
     d = np.linalg.norm(near.centres[:, None] - whole.centres[None], axis=-1).min(axis=1)
     assert d.max() < 0.01
     # a window that cuts a marker in half does not report the half
-    half = detector.windows(image, truth[:1] + [14.0, 0.0], np.array([12.0]))
+    half = detector.windows(image, truth[:1] + [14.0, 0.0], np.array([12.0]), np.array([6.0]))
     assert len(half) == 0
 
 
@@ -152,3 +152,43 @@ def test_touching_markers_are_split(config):
         assert len(det) == 2
         errors.append(match_errors(det.centres, np.stack([a, b]))[0])
     assert np.max(errors) < 0.3
+
+
+def skin_image(rng, centres, radius, skin, marker, limited=False, seed=0):
+    """Discs of level `marker` (above 255: saturated, clipped) on uniform skin of level `skin`,
+    blurred like a lens (sigma 0.8 px), with read noise 1.8 and shot noise 0.04 per grey level
+    (a camera's, as data/synth.toml's); `limited`: mapped to limited-range video (16-235)."""
+    img = draw_discs((720, 1280), centres, radius, level=marker, background=skin, noise=0.0, seed=seed).astype(float)
+    img = np.clip(img, 0, None)
+    img += rng.standard_normal(img.shape) * np.sqrt(1.8 ** 2 + 0.04 * img)
+    img = np.clip(img, 0, 255)
+    if limited:
+        img = 16 + img * 219 / 255
+    return np.rint(img).astype(np.uint8)
+
+
+# skin level, marker level (> 255 saturates), RMS and worst centre error (px) allowed (about
+# 1.5x what was measured: docs/capture.md gives the figures)
+SKIN_CASES = [(60, 180, 0.04, 0.09), (60, 400, 0.03, 0.06), (120, 240, 0.04, 0.09), (120, 400, 0.03, 0.07),
+              (180, 250, 0.04, 0.09), (180, 400, 0.04, 0.09), (220, 250, 0.12, 0.30), (220, 400, 0.06, 0.15)]
+
+
+@pytest.mark.parametrize("limited", [False, True], ids=["full-range", "limited-range"])
+@pytest.mark.parametrize("skin,marker,rms_px,max_px", SKIN_CASES)
+def test_markers_on_skin_of_any_level(config, skin, marker, rms_px, max_px, limited):
+    # dark to light skin, markers saturated or not, full- or limited-range video: every
+    # marker found, by the whole-image search and in its window, near its true centre
+    rng = np.random.default_rng(skin + marker)
+    errors = []
+    for k in range(4):
+        radius = rng.uniform(4.0, 9.0)
+        truth = spread_centres(rng, 8, margin=50)
+        image = skin_image(rng, truth, radius, skin, marker, limited, seed=k)
+        whole = detect_markers(image, config)
+        assert len(whole) == len(truth)
+        near = MarkerDetector(config).windows(image, truth + rng.normal(0, 3, truth.shape), np.full(len(truth), 32.0),
+                                              np.full(len(truth), radius) * rng.uniform(0.8, 1.25, len(truth)))
+        assert len(near) == len(truth)
+        errors += [match_errors(whole.centres, truth)[0], match_errors(near.centres, truth)[0]]
+    errors = np.concatenate(errors)
+    assert np.sqrt(np.mean(errors ** 2)) <= rms_px and errors.max() <= max_px

@@ -17,18 +17,19 @@ from tests.capture.synthetic import chewing_motion, draw_discs, make_rig, observ
 
 def test_blobs_at_their_centres_and_as_the_per_window_method(config):
     rng = np.random.default_rng(40)
-    images, points, radius, truth = [], [], [], []
+    images, points, radius, sizes, truth = [], [], [], [], []
     for k in range(3):
         # six markers well apart, at random sub-pixel positions
         centres = np.column_stack([80 + 190 * np.arange(6) + rng.uniform(-20, 20, 6), rng.uniform(60, 660, 6)])
-        images.append(draw_discs((720, 1280), centres, rng.uniform(4, 9), level=rng.uniform(170, 240),
-                                 gradient=40, seed=k))
+        size = rng.uniform(4, 9)
+        images.append(draw_discs((720, 1280), centres, size, level=rng.uniform(170, 240), gradient=40, seed=k))
         points.append(centres + rng.normal(0, 4, centres.shape))   # predictions a few px off
         radius.append(np.full(6, 32.0))
+        sizes.append(np.full(6, size) * rng.uniform(0.8, 1.25, 6))   # the expected size, a little off
         truth.append(centres)
-    points, radius = np.stack(points), np.stack(radius)
+    points, radius, sizes = np.stack(points), np.stack(radius), np.stack(sizes)
     points[1, 5] = np.nan                                   # no window for one marker
-    blobs = window_blobs(images, points, radius, config.detect)
+    blobs = window_blobs(images, points, radius, sizes, config.detect)
     assert (blobs.status[np.isfinite(points[..., 0])] == BLOB).all() and blobs.status[1, 5] == NONE
     found = np.isfinite(points[..., 0])
     errors = np.linalg.norm(blobs.centres[found] - np.stack(truth)[found], axis=-1)
@@ -36,7 +37,7 @@ def test_blobs_at_their_centres_and_as_the_per_window_method(config):
     # the same blobs as the per-window method (OpenCV contours and moments), to rounding
     for c, image in enumerate(images):
         ok = found[c]
-        ref = MarkerDetector(config.detect).windows(image, points[c, ok], radius[c, ok])
+        ref = MarkerDetector(config.detect).windows(image, points[c, ok], radius[c, ok], sizes[c, ok])
         np.testing.assert_allclose(np.sort(ref.centres, axis=0), np.sort(blobs.centres[c, ok], axis=0), atol=1e-9)
         np.testing.assert_allclose(np.sort(ref.areas), np.sort(blobs.rows[c, ok, 2]))
 
@@ -44,20 +45,21 @@ def test_blobs_at_their_centres_and_as_the_per_window_method(config):
 def test_windows_holding_anything_else_go_to_the_per_window_method(config):
     # in one image: a lone marker, two touching markers, a marker cut by its window's edge
     # (its window is off to the side), a bright streak (a glint), an empty window, and a
-    # faint spot (not above the window's threshold)
+    # faint spot (too little brighter than its surround)
     centres = np.array([[200.3, 200.6], [500.2, 300.4], [512.1, 300.9], [800.4, 400.2]])
     image = draw_discs((720, 1280), centres, 5.0, seed=3)
     cv2.line(image, (1000, 500), (1040, 512), 235, 3, cv2.LINE_AA)
-    cv2.circle(image, (300, 600), 6, 60, -1, cv2.LINE_AA)
+    cv2.circle(image, (300, 600), 6, 42, -1, cv2.LINE_AA)     # 12 levels over the room: below min_contrast
     points = np.array([[[201.0, 199.0], [506.0, 300.0], [800.4 + 28.0, 400.0], [1020.0, 506.0],
                         [640.0, 100.0], [300.0, 600.0]]])
     radius = np.full((1, 6), 32.0)
-    blobs = window_blobs([image], points, radius, config.detect)
+    sizes = np.full((1, 6), 5.0)
+    blobs = window_blobs([image], points, radius, sizes, config.detect)
     assert blobs.status[0].tolist() == [BLOB, MIXED, MIXED, MIXED, NONE, NONE]
     np.testing.assert_allclose(blobs.centres[0, 0], centres[0], atol=0.1)
     # what is found in them all: the per-window method's detections
-    got = window_detections([image], points, radius, blobs, config.detect)[0]
-    ref = MarkerDetector(config.detect).windows(image, points[0], radius[0])
+    got = window_detections([image], points, radius, sizes, blobs, config.detect)[0]
+    ref = MarkerDetector(config.detect).windows(image, points[0], radius[0], sizes[0])
     np.testing.assert_allclose(np.sort(got.centres, axis=0), np.sort(ref.centres, axis=0), atol=1e-9)
     # the touching pair is split into its two markers; the glint and the cut marker are not markers
     d = np.linalg.norm(got.centres[:, None] - centres[None, :3], axis=-1)
