@@ -34,9 +34,11 @@ from jawcore.paths import data_file
 from jawcore.settings import Section, layer, read_toml
 
 from .camera import Rig
-from .detect import DetectConfig, MarkerDetector
+from .detect import FIELDS, DetectConfig, MarkerDetector
 from .jit import use_compiled
 from .markerset import MarkerSet
+from .robust import (DOWN_RESIDUAL, DOWN_SHAPE, DROP_INCONSISTENT, STATUS, UNSEEN, USED, RobustConfig, robust_points,
+                     view_counts)
 from .single_view import SingleViewConfig, single_view_points
 from .track import MarkerTracker, TrackConfig
 from .trajectories import MarkerTrajectories
@@ -56,6 +58,7 @@ class ReconstructConfig:
     detect: DetectConfig
     track: TrackConfig
     triangulate: TriangulateConfig
+    robust: RobustConfig
     single_view: SingleViewConfig
 
 
@@ -73,7 +76,8 @@ def load_reconstruct_config(path: str | Path | None = None, override: Mapping | 
     top = Section(path or DEFAULT_CONFIG, doc)
     config = ReconstructConfig(*(settings_of(cls, top.section(name)) for name, cls in
                                  (("detect", DetectConfig), ("track", TrackConfig),
-                                  ("triangulate", TriangulateConfig), ("single_view", SingleViewConfig))))
+                                  ("triangulate", TriangulateConfig), ("robust", RobustConfig),
+                                  ("single_view", SingleViewConfig))))
     top.finish()
     return config
 
@@ -180,15 +184,24 @@ def per_frame_in_step(paths: Sequence[Path], per_frame: Callable[[np.ndarray], A
             t.join()
 
 
+@dataclass
+class Tracked:
+    """What `track_videos` found: pixels (F, C, M, 2) labelled distorted pixels (NaN where a
+    marker was not found in a view), detections (F, C, M, len(capture.detect.FIELDS)) each
+    labelled detection's measurements (NaN where none), time_s (F,), rate_hz."""
+
+    pixels: np.ndarray
+    detections: np.ndarray
+    time_s: np.ndarray
+    rate_hz: float
+
+
 def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, config: ReconstructConfig,
-                 progress: Progress | None = None, compiled: bool | None = None
-                 ) -> tuple[np.ndarray, np.ndarray, float]:
+                 progress: Progress | None = None, compiled: bool | None = None) -> Tracked:
     """Detect and label the markers of every frame of the rig's videos (in the rig's order).
 
-    Returns labelled pixels (F, C, M, 2) (distorted, NaN where a marker was not found in a
-    view), frame times (F,) s, and the frame rate (Hz). `compiled`: the per-frame window
-    pass and fast step by their kernels (default when numba is there, capture.jit) or by
-    their numpy paths (False); the results are the same.
+    `compiled`: the per-frame window pass and fast step by their kernels (default when numba
+    is there, capture.jit) or by their references (False); the results are the same.
     """
     paths = [Path(p) for p in paths]
     n_frames, rate_hz = _check_videos(paths, rig)
@@ -207,7 +220,11 @@ def track_videos(paths: Sequence[str | Path], rig: Rig, marker_set: MarkerSet, c
     if not tracker.identified:
         raise InputError(f"{paths[0].parent}: the marker set ({len(marker_set)} markers) was never found "
                          "in the videos (no frame shows all of them in two or more cameras)")
-    return tracker.labelled_pixels(), times, rate_hz
+    pixels = tracker.labelled_pixels()
+    rows = tracker.labelled_rows()
+    if rows is None:
+        rows = np.full(pixels.shape[:3] + (len(FIELDS),), np.nan)
+    return Tracked(pixels, rows, times, rate_hz)
 
 
 def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfig, times: np.ndarray,
@@ -225,45 +242,89 @@ def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfi
         # between full-frame searches, only where the tracker can use what is found
         plan = None if count % detect.full_frame_every == 0 else tracker.search_plan(detect.search_margin_px)
         if plan is None:
-            tracker.update([detector(image).centres for detector, image in zip(detectors, images)])
+            found = [detector(image) for detector, image in zip(detectors, images)]
         elif not fast:
             # the reference path: each window searched on its own (capture.detect)
-            tracker.update([detector.windows(image, points, radius, size).centres for detector, image, points, radius, size
-                            in zip(detectors, images, plan.points, plan.radius, plan.marker_px)])
+            found = [detector.windows(image, points, radius, size) for detector, image, points, radius, size
+                     in zip(detectors, images, plan.points, plan.radius, plan.marker_px)]
         else:
             blobs = window_blobs(images, plan.points, plan.radius, plan.marker_px, detect)
             if blobs.mixed:
-                tracker.update([d.centres for d in window_detections(images, plan.points, plan.radius, plan.marker_px,
-                                                                     blobs, detect)])
+                found = window_detections(images, plan.points, plan.radius, plan.marker_px, blobs, detect)
             else:
-                tracker.update_windows(blobs.centres)
+                found = None
+                tracker.update_windows(blobs.centres, blobs.rows)
+        if found is not None:
+            tracker.update([d.centres for d in found], [d.rows for d in found])
         count += 1
     return count
 
 
-def triangulate_labelled(rig: Rig, labelled: np.ndarray, config: TriangulateConfig,
-                         single_view: SingleViewConfig | None = None, bodies=()):
-    """Triangulate labelled pixels (F, C, M, 2): positions (F, M, 3), RMS error (F, M), views (F, M).
+@dataclass
+class Triangulated:
+    """`triangulate_labelled`'s result: positions (F, M, 3) m, reproj_px (F, M) RMS, n_views
+    (F, M), confidence (F, M) in [0, 1] (the weight of the views used, two full views or
+    more 1; a point on one view's ray half its weight; a gap 0); and per view status (F, C, M)
+    (capture.robust.STATUS), weight (F, C, M), noise_px (C,) the data's leave-one-out noise
+    level per camera (NaN unknown). Without detections every labelled view is used at weight 1."""
 
-    With `single_view` settings and the rigid bodies (index arrays into the markers), a
-    marker seen by one camera gets the point of its ray where its body puts it, where the
-    body's fit fixes it (capture.single_view; n_views 1 there); otherwise it is a gap.
+    positions: np.ndarray
+    reproj_px: np.ndarray
+    n_views: np.ndarray
+    confidence: np.ndarray
+    status: np.ndarray
+    weight: np.ndarray
+    noise_px: np.ndarray
+
+
+def triangulate_labelled(rig: Rig, labelled: np.ndarray, config: ReconstructConfig, bodies=(),
+                         detections: np.ndarray | None = None, radius_m: np.ndarray | None = None) -> Triangulated:
+    """Triangulate labelled pixels (F, C, M, 2) (distorted, NaN where not seen).
+
+    With the labelled detections' rows (F, C, M, R) and the markers' radii (M,) m, each view
+    is weighed by its quality and its consistency with the other views (capture.robust);
+    without, every view of a point counts alike and views beyond the reprojection limit
+    are dropped (capture.triangulate). With the rigid bodies (index arrays into the
+    markers), a marker left with one usable view gets the point of its ray where its body
+    puts it, where the body's fit fixes it (capture.single_view; n_views 1 there);
+    otherwise it is a gap.
     """
     n_frames, n_cams, n_markers = labelled.shape[:3]
     flat = labelled.transpose(1, 0, 2, 3).reshape(n_cams, n_frames * n_markers, 2)
     xn = undistort(rig, flat)
-    tri = triangulate(rig, flat, config, normalized=xn)
+
+    def per_view(a: np.ndarray) -> np.ndarray:
+        return a.reshape(n_cams, n_frames, n_markers).transpose(1, 0, 2)
+
+    if detections is not None:
+        rows = detections.transpose(1, 0, 2, 3).reshape(n_cams, n_frames * n_markers, -1)
+        radii = np.tile(np.asarray(radius_m, dtype=float), n_frames)
+        tri = robust_points(rig, xn, rows, radii, config.robust, config.triangulate.reweight_iterations)
+        status, weight, noise = per_view(tri.status), per_view(tri.weight), tri.noise_px
+        # what single views may be taken: the views not found biased or inconsistent
+        usable = np.isin(status, (USED, DOWN_SHAPE, DOWN_RESIDUAL))
+        labelled = np.where(usable[..., None], labelled, np.nan)
+    else:
+        tri = triangulate(rig, flat, config.triangulate, normalized=xn)
+        status = np.where(np.isfinite(labelled[..., 0]), np.where(per_view(tri.used), USED, DROP_INCONSISTENT),
+                          UNSEEN).astype(np.int8)
+        weight = per_view(tri.used).astype(float)
+        noise = np.full(n_cams, np.nan)
     positions = tri.points.reshape(n_frames, n_markers, 3)
     reproj = tri.reprojection_error.reshape(n_frames, n_markers)
     n_views = tri.n_views.reshape(n_frames, n_markers)
-    if single_view is not None and bodies:
-        used = tri.used.reshape(n_cams, n_frames, n_markers).transpose(1, 0, 2)
+    confidence = np.minimum(weight.sum(axis=1) / 2, 1.0) * (n_views >= 2)
+    if bodies:
+        used = per_view(tri.used)
         found = single_view_points(rig, labelled, xn.reshape(n_cams, n_frames, n_markers, 2).transpose(1, 0, 2, 3),
-                                   positions, n_views, used, bodies, single_view)
+                                   positions, n_views, used, bodies, config.single_view)
         positions[found.frame, found.marker] = found.positions
         reproj[found.frame, found.marker] = found.reprojection_error
         n_views[found.frame, found.marker] = 1
-    return positions, reproj, n_views
+        weight[found.frame, found.camera, found.marker] = 1.0
+        confidence[found.frame, found.marker] = 0.5
+        status[found.frame, found.camera, found.marker] = USED
+    return Triangulated(positions, reproj, n_views, confidence, status, weight, noise)
 
 
 @dataclass
@@ -275,6 +336,34 @@ class Reconstruction:
     trajectories: MarkerTrajectories
     pixels: np.ndarray
     camera_names: tuple[str, ...]
+    detections: np.ndarray            # (F, C, M, len(capture.detect.FIELDS)), NaN where none
+    view_status: np.ndarray           # (F, C, M) int8, capture.robust.STATUS of each view
+    view_weight: np.ndarray           # (F, C, M) the weight each view had in its point
+    noise_px: np.ndarray              # (C,) each camera's noise level, leave-one-out (NaN unknown)
+
+    def view_counts(self) -> np.ndarray:
+        """(M, C, len(capture.robust.STATUS)) how many frames each view of each marker had
+        each status (used, down-weighted or dropped and why)."""
+        return view_counts(self.view_status.transpose(1, 0, 2).reshape(len(self.camera_names), -1),
+                           len(self.trajectories.names))
+
+    def view_report(self) -> list[str]:
+        """Lines: per marker and camera, the frames whose view was down-weighted or dropped, and why."""
+        counts = self.view_counts()
+        lines = []
+        for m, name in enumerate(self.trajectories.names):
+            for c, cam in enumerate(self.camera_names):
+                parts = [f"{STATUS[k]} {counts[m, c, k]}" for k in range(DOWN_SHAPE, len(STATUS)) if counts[m, c, k]]
+                if parts:
+                    lines.append(f"{name} in {cam}: {', '.join(parts)} of {counts[m, c, 1:].sum()} frames seen")
+        return lines
+
+    def report_lines(self) -> list[str]:
+        """Report lines (jawlab process): each camera's noise level, then `view_report`'s lines."""
+        noise = ", ".join(f"{name} {px:.3f} px" for name, px in zip(self.camera_names, self.noise_px) if px == px)
+        head = f"views (capture.robust): noise, leave-one-out: {noise or 'unknown (too few points with 3+ views)'}"
+        lines = self.view_report()
+        return [head] + ([f"  {line}" for line in lines] or ["  every view of every marker used at full weight"])
 
 
 def reconstruct_views(videos, rig: Rig | None = None, marker_set: MarkerSet | None = None,
@@ -288,11 +377,13 @@ def reconstruct_views(videos, rig: Rig | None = None, marker_set: MarkerSet | No
             raise TypeError("reconstruct needs videos, a rig and a marker set (or a session with them)") from None
     config = config or load_reconstruct_config()
     paths = _ordered_videos(videos, rig)
-    labelled, times, rate_hz = track_videos(paths, rig, marker_set, config, progress)
-    bodies = marker_set.body_indices()
-    positions, reproj, n_views = triangulate_labelled(rig, labelled, config.triangulate, config.single_view, bodies)
-    trajectories = MarkerTrajectories(marker_set.names, times, positions, reproj, n_views, rate_hz)
-    return Reconstruction(trajectories, labelled, tuple(rig.names))
+    tracked = track_videos(paths, rig, marker_set, config, progress)
+    tri = triangulate_labelled(rig, tracked.pixels, config, marker_set.body_indices(), tracked.detections,
+                               np.asarray(marker_set.diameters, dtype=float) / 2)
+    trajectories = MarkerTrajectories(marker_set.names, tracked.time_s, tri.positions, tri.reproj_px, tri.n_views,
+                                      tracked.rate_hz, tri.confidence)
+    return Reconstruction(trajectories, tracked.pixels, tuple(rig.names), tracked.detections, tri.status,
+                          tri.weight, tri.noise_px)
 
 
 def reconstruct(videos, rig: Rig | None = None, marker_set: MarkerSet | None = None,

@@ -80,11 +80,25 @@ class TrackConfig:
 
 @dataclass
 class _Views:
-    """One frame's detections in every camera: distorted px, undistorted px, normalised."""
+    """One frame's detections in every camera: distorted px, undistorted px, normalised,
+    and each detection's row of measurements (capture.detect.FIELDS; None if not given)."""
 
     px: list[np.ndarray]
     uv: list[np.ndarray]
     xn: list[np.ndarray]
+    rows: list[np.ndarray | None]
+
+    def rows_of(self, labels: np.ndarray, n_fields: int) -> np.ndarray:
+        """(C, M, n_fields) the rows of the detections labelled (C, M, 2), NaN where none."""
+        out = np.full(labels.shape[:2] + (n_fields,), np.nan)
+        for c, (px, rows) in enumerate(zip(self.px, self.rows)):
+            if rows is None or len(px) == 0:
+                continue
+            for m in np.flatnonzero(np.isfinite(labels[c, :, 0])):
+                j = np.flatnonzero((px == labels[c, m]).all(axis=1))
+                if j.size:
+                    out[c, m] = rows[j[0]]
+        return out
 
 
 @dataclass
@@ -142,6 +156,7 @@ class MarkerTracker:
         self._marker_radius = np.asarray(marker_set.diameters, dtype=float) / 2
         self._bodies = marker_set.body_indices()
         self._labels: list[np.ndarray] = []
+        self._rows: list[np.ndarray | None] = []  # the labelled detections' rows, per frame
         self._pending: list[_Views] = []  # frames before identification
         self._state: _State | None = None
         self._shape: np.ndarray | None = None  # (M, 3) measured at identification
@@ -158,15 +173,25 @@ class MarkerTracker:
     def n_frames(self) -> int:
         return len(self._labels) + len(self._pending)
 
-    def update(self, centres: Sequence[np.ndarray]) -> None:
-        """One frame: (n_c, 2) distorted pixel centres of the detections of each camera."""
-        views = self._views(centres)
+    def update(self, centres: Sequence[np.ndarray], rows: Sequence[np.ndarray] | None = None) -> None:
+        """One frame: (n_c, 2) distorted pixel centres of the detections of each camera, and
+        optionally each detection's row of measurements (n_c, R), kept with its label."""
+        views = self._views(centres, rows)
         if self._state is None:
             self._pending.append(views)
             if self._identify(views):
                 self._flush_pending()
             return
-        self._labels.append(self._step(views, self._state))
+        self._append(self._step(views, self._state), views)
+
+    def _append(self, labels: np.ndarray, views: _Views | None = None, rows: np.ndarray | None = None) -> None:
+        """Keep a frame's labels and the rows of the labelled detections (from `views`, or
+        `rows` (C, M, R) as given)."""
+        self._labels.append(labels)
+        if rows is None and views is not None and any(r is not None for r in views.rows):
+            n = next(r.shape[1] for r in views.rows if r is not None)
+            rows = views.rows_of(labels, n)
+        self._rows.append(rows)
 
     def search_plan(self, margin_px: float) -> SearchPlan | None:
         """Where each camera's next frame can hold detections the tracker will use.
@@ -186,10 +211,11 @@ class MarkerTracker:
         distance = np.linalg.norm(predicted[None] - self._centres[:, None], axis=-1)       # (C, M)
         return SearchPlan(px, radius, self._focal[:, None] * self._marker_radius[None] / distance)
 
-    def update_windows(self, centres: np.ndarray) -> None:
+    def update_windows(self, centres: np.ndarray, rows: np.ndarray | None = None) -> None:
         """One frame whose detections are the blobs found in the windows of `search_plan`:
         centres (C, M, 2) distorted px, the blob of marker m's window in camera c (NaN
-        where none), and nothing else found in those windows.
+        where none), and nothing else found in those windows; rows (C, M, R) their
+        measurements, if given.
 
         The same result as `update` with these detections, faster in the common case:
         each marker's window holds at most its own blob, so its gate does too, and
@@ -200,15 +226,29 @@ class MarkerTracker:
         if self._state is not None and use_compiled(self._compiled):
             labels = self._step_clean(centres, self._state)
             if labels is not None:
-                self._labels.append(labels)
+                self._append(labels, rows=None if rows is None else
+                             np.where(np.isfinite(labels[..., :1]), rows, np.nan))
                 return
-        lists = []
-        for c in centres:
-            c = c[np.isfinite(c[:, 0])]
+        lists, row_lists = [], []
+        for c, cam_centres in enumerate(centres):
+            finite = np.isfinite(cam_centres[:, 0])
+            cc = cam_centres[finite]
             # a blob found in two windows is one detection
-            near = (np.abs(c[:, None] - c[None]).max(axis=-1) < 0.5) & np.tri(len(c), k=-1, dtype=bool)
-            lists.append(c[~near.any(axis=1)])
-        self.update(lists)
+            near = (np.abs(cc[:, None] - cc[None]).max(axis=-1) < 0.5) & np.tri(len(cc), k=-1, dtype=bool)
+            lists.append(cc[~near.any(axis=1)])
+            if rows is not None:
+                row_lists.append(rows[c][finite][~near.any(axis=1)])
+        self.update(lists, row_lists if rows is not None else None)
+
+    def labelled_rows(self) -> np.ndarray | None:
+        """(F, C, M, R) the measurements of every labelled detection (NaN where none), or None
+        if no frame gave any."""
+        shape = next((r.shape for r in self._rows if r is not None), None)
+        if shape is None:
+            return None
+        empty = np.full(shape, np.nan)
+        rows = [empty if r is None else r for r in self._rows] + [empty] * len(self._pending)
+        return np.stack(rows)
 
     def labelled_pixels(self) -> np.ndarray:
         """(F, C, M, 2) labelled distorted pixels of every frame so far (NaN where not found)."""
@@ -218,7 +258,7 @@ class MarkerTracker:
         return np.stack(labels)
 
     # ---- steps --------------------------------------------------------------
-    def _views(self, centres: Sequence[np.ndarray]) -> _Views:
+    def _views(self, centres: Sequence[np.ndarray], rows: Sequence[np.ndarray] | None = None) -> _Views:
         px, uv, xn = [], [], []
         for cam, c in zip(self.rig, centres):
             c = np.asarray(c, dtype=float).reshape(-1, 2)
@@ -226,7 +266,7 @@ class MarkerTracker:
             px.append(c)
             xn.append(n)
             uv.append(n @ cam.K[:2, :2].T + cam.K[:2, 2])
-        return _Views(px, uv, xn)
+        return _Views(px, uv, xn, list(rows) if rows is not None else [None] * len(px))
 
     def _identify(self, views: _Views) -> bool:
         """Find the marker set's shape among the frame's candidates; start tracking if found."""
@@ -255,10 +295,12 @@ class MarkerTracker:
         back = start.copy()
         earlier = []
         for views in reversed(self._pending[:-1]):
-            earlier.append(self._step(views, back))
-        self._labels.extend(reversed(earlier))
-        self._labels.append(first_labels)
-        self._pending.clear()
+            earlier.append((self._step(views, back), views))
+        pending = self._pending
+        self._pending = []
+        for labels, views in reversed(earlier):
+            self._append(labels, views)
+        self._append(first_labels, pending[-1])
 
     def _step_clean(self, centres: np.ndarray, state: _State) -> np.ndarray | None:
         """`_step` for a frame whose detections are one blob (or none) per marker and camera,

@@ -19,6 +19,8 @@ class MarkerTrajectories:
     capture's world frame, NaN where not seen; reproj_px: (F, M) RMS reprojection error
     in pixels (NaN where unknown, e.g. from C3D); n_views: (F, M) number of camera views
     used (0 where not reconstructed, -1 where unknown). `rate_hz` is the frame rate.
+    confidence: (F, M) in [0, 1], how far each point can be trusted (capture.reconstruct:
+    the weight of the views it came from); where not given, 1 where seen and 0 where not.
     """
 
     names: tuple[str, ...]
@@ -27,6 +29,7 @@ class MarkerTrajectories:
     reproj_px: np.ndarray = field(default=None)  # type: ignore[assignment]
     n_views: np.ndarray = field(default=None)  # type: ignore[assignment]
     rate_hz: float = float("nan")
+    confidence: np.ndarray = field(default=None)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         self.names = tuple(self.names)
@@ -42,6 +45,8 @@ class MarkerTrajectories:
             self.reproj_px = np.full((n_frames, n_markers), np.nan)
         if self.n_views is None:
             self.n_views = np.full((n_frames, n_markers), -1, dtype=int)
+        if self.confidence is None:
+            self.confidence = np.isfinite(self.positions).all(axis=-1).astype(float)
         if np.isnan(self.rate_hz) and n_frames > 1:
             self.rate_hz = float((n_frames - 1) / (self.time_s[-1] - self.time_s[0]))
 
@@ -54,7 +59,7 @@ class MarkerTrajectories:
         idx = [self.names.index(n) for n in names]
         return MarkerTrajectories(
             tuple(names), self.time_s, self.positions[:, idx], self.reproj_px[:, idx],
-            self.n_views[:, idx], self.rate_hz,
+            self.n_views[:, idx], self.rate_hz, self.confidence[:, idx],
         )
 
 

@@ -92,7 +92,8 @@ class LoadedInput:
     file's markers the set does not use; rest: the rest segment; events: the file's events;
     settings, settings_source: the recording's own [processing] table and where it is;
     session, pixels: a session folder's description and its labelled 2D detections
-    (F, C, M, 2) (None for other kinds).
+    (F, C, M, 2) (None for other kinds); reconstruction: a session's
+    capture.reconstruct.Reconstruction (how each view of each marker was weighed).
     """
 
     source: str
@@ -107,6 +108,7 @@ class LoadedInput:
     settings_source: str = ""
     session: object | None = None
     pixels: np.ndarray | None = None
+    reconstruction: object | None = None
 
 
 # --- options ----------------------------------------------------------------------------------
@@ -379,7 +381,7 @@ def _load_session(path: Path, config: ProcessingConfig, markers, rest, settings:
                        ignored=tuple(n for n in traj.names if n not in marker_set.names),
                        rest=_rest(rest, (), own, config, str(path), float(traj.time_s[0])),
                        settings=settings, settings_source=settings_source, session=session,
-                       pixels=None if views.pixels is None else views.pixels[:, :, order])
+                       pixels=None if views.pixels is None else views.pixels[:, :, order], reconstruction=views)
 
 
 def in_memory(markers: MarkerTrajectories, marker_set: MarkerSet, source: str, *, rest: tuple[float, float] | None,

@@ -152,6 +152,8 @@ def report_lines(result) -> list[str]:
                     "their body's shape)" if not rejected[a:b + 1].any()
                else "too few markers, or markers at odds with the body's shape")
         lines.append(f"no jaw pose from {t0:.3f} to {t1:.3f} s ({count} frames): {why}")
+    if loaded.reconstruction is not None:  # a session: how each view of each marker was weighed
+        lines += loaded.reconstruction.report_lines()
     lines.append(f"chewing frequency found in the data: {motion.chewing_hz:.2f} Hz")
     lines.append(f"smoothing: {motion.smoothing}")
     lines += [f"warning: {w}" for w in result.warnings]

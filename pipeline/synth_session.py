@@ -12,9 +12,10 @@ folder with anything in it only with --overwrite, which replaces only what synth
                                (reproj_px 0, n_views = cameras that truly see the marker)
     truth/jaw_pose.parquet     true jaw pose, columns of jaw_pose.parquet (DESIGN.md convention)
     truth/head_pose.parquet    the skull's anatomical frame in the world, same columns
-    truth/visibility.parquet   frame, time_s, camera, marker, visible, occluded, x_px, y_px:
-                               whether each camera truly sees each marker, and where (distorted
-                               pixels at mid-exposure; also where it is hidden)
+    truth/visibility.parquet   frame, time_s, camera, marker, visible, occluded, cut_fraction, x_px,
+                               y_px: whether each camera truly sees each marker, how much of it an
+                               edge hides ([[render.cuts]]), and where (distorted pixels at
+                               mid-exposure; also where it is hidden)
     truth/spurious.parquet     the reflections drawn: camera, first_frame, last_frame, x_px, y_px,
                                a_px, b_px (semi-axes)
     truth/board.parquet        per board frame: its pose (board -> world) and visible_<camera>
@@ -118,11 +119,13 @@ def write_truth(folder: Path, truth: SessionTruth) -> None:
         "marker": np.tile(np.asarray(truth.markers.names, dtype=object), F * C),
         "visible": truth.visible.ravel(),
         "occluded": truth.occluded.ravel(),
+        "cut_fraction": truth.cut.ravel(),
         "x_px": truth.pixels[..., 0].ravel(),
         "y_px": truth.pixels[..., 1].ravel(),
     })
     write_parquet(t / "visibility.parquet", vis, {"frame": "1", "time_s": "s", "camera": "1", "marker": "1",
-                                                  "visible": "1", "occluded": "1", "x_px": "px", "y_px": "px"},
+                                                  "visible": "1", "occluded": "1", "cut_fraction": "1", "x_px": "px",
+                                                  "y_px": "px"},
                   {"pixels": "distorted image coordinates at mid-exposure; pixel (row i, col j) centre = (j, i)"})
     sp = truth.spurious
     spur = pd.DataFrame({

@@ -33,7 +33,9 @@ class Look:
     grows with brightness); vignetting: relative gain lost at the image corners;
     gradient: gain difference from the left edge to the right (uneven lighting);
     room_dn, skin_dn: background and face brightness; marker_dn: a marker's brightness at
-    the working distance in the image centre; exposure_s, blur_samples: motion blur.
+    the working distance in the image centre; occluder_dn: a hand's, hair's or eyebrow's
+    level; specular_dn, specular_mm: a glossy highlight on the forehead (peak added to the
+    skin, Gaussian sigma on the face); exposure_s, blur_samples: motion blur.
     """
 
     read_noise_dn: float
@@ -46,6 +48,8 @@ class Look:
     board_white_dn: float
     board_black_dn: float
     occluder_dn: float
+    specular_dn: float
+    specular_mm: float
     exposure_s: float
     blur_samples: int
 
@@ -182,6 +186,58 @@ def draw_discs(frame: np.ndarray, centres: np.ndarray, shapes: np.ndarray, radii
     out = patch * (1 - alpha) + light
     out += rng.standard_normal(out.shape, dtype=np.float32) * np.sqrt(look.shot_noise * light)
     frame[rows, cols] = np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def chord_offset(fraction: np.ndarray) -> np.ndarray:
+    """Distance of the chord that cuts `fraction` of a unit disc's area off, from its centre
+    (a segment of half-angle t has area t - sin t cos t over pi)."""
+    f = np.clip(np.asarray(fraction, dtype=float), 0.0, 1.0)
+    t = np.full(f.shape, np.pi / 2)
+    for _ in range(60):   # Newton on (t - sin t cos t) / pi = f; derivative 2 sin^2 t / pi
+        g = (t - np.sin(t) * np.cos(t)) / np.pi - f
+        t = np.clip(t - g / np.maximum(2 * np.sin(t) ** 2 / np.pi, 1e-9), 0.0, np.pi)
+    return np.cos(t)
+
+
+def draw_cuts(frame: np.ndarray, centres: np.ndarray, radii_px: np.ndarray, directions: np.ndarray,
+              fractions: np.ndarray, levels: np.ndarray, reach: float = 3.0) -> None:
+    """Hide `fractions` (K,) of each drawn marker's disc behind a straight edge (an eyebrow,
+    the hair line, a glasses rim, the face's outline), in place: beyond the chord across the
+    disc at centre (K, 2) px, radius (K,) px, on the side of the unit image direction
+    (K, 2), the frame takes the occluder's level (K,), out to `reach` radii (the edge is
+    box-filtered over one pixel)."""
+    h, w = frame.shape
+    for (cx, cy), r, (nx, ny), f, level in zip(centres, radii_px, directions, fractions, levels):
+        if not (np.isfinite(cx) and np.isfinite(cy) and f > 0):
+            continue
+        half = int(np.ceil(reach * r)) + 2
+        x0, x1 = max(int(cx) - half, 0), min(int(cx) + half + 1, w)
+        y0, y1 = max(int(cy) - half, 0), min(int(cy) + half + 1, h)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        xs, ys = np.meshgrid(np.arange(x0, x1) - cx, np.arange(y0, y1) - cy)
+        d = float(chord_offset(f)) * r
+        alpha = np.clip(xs * nx + ys * ny - d + 0.5, 0, 1) * np.clip(reach * r - np.hypot(xs, ys) + 0.5, 0, 1)
+        patch = frame[y0:y1, x0:x1].astype(np.float32)
+        frame[y0:y1, x0:x1] = np.clip(np.rint(patch * (1 - alpha) + level * alpha), 0, 255).astype(np.uint8)
+
+
+def specular_layer(camera: Camera, spot_w: np.ndarray, normal_w: np.ndarray, look: Look,
+                   gain: np.ndarray) -> np.ndarray | None:
+    """A glossy highlight on the skin about the world point `spot_w` (3,) (surface normal
+    normal_w), as a camera with its ring light sees it: a Gaussian of sigma `specular_mm` on
+    the face, peak `specular_dn` where it faces the camera, (H, W) float32; None without one."""
+    if look.specular_dn <= 0:
+        return None
+    centre = camera.project(spot_w[None])[0]
+    if not np.isfinite(centre).all():
+        return None
+    facing = max(float(normal_w @ (camera.center - spot_w) / np.linalg.norm(camera.center - spot_w)), 0.0)
+    sigma_px = camera.K[0, 0] * look.specular_mm * 1e-3 / np.linalg.norm(camera.center - spot_w)
+    x = np.arange(camera.width, dtype=np.float32) - centre[0]
+    y = np.arange(camera.height, dtype=np.float32) - centre[1]
+    spot = np.exp(-0.5 * (x[None] ** 2 + y[:, None] ** 2) / sigma_px ** 2)
+    return (look.specular_dn * facing ** 4 * spot * gain).astype(np.float32)
 
 
 def ellipse_shape(radii_px, angle_rad) -> np.ndarray:

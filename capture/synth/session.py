@@ -21,14 +21,16 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
+from jawcore.errors import InputError
+
 from ..camera import Rig
 from ..markerset import MarkerSet
 from ..trajectories import MarkerTrajectories
 from ..video import VideoWriter
 from . import motion as mo
-from .face import Face, digitise_markers, marker_world, place_markers
-from .render import (NoiseSource, compose, draw_board, draw_discs, ellipse_shape, face_layer, gain_map, pixel_rays,
-                     room_layer, shift_layer, sphere_discs)
+from .face import Face, digitise_markers, ellipsoid_normals, marker_world, place_markers
+from .render import (NoiseSource, compose, draw_board, draw_cuts, draw_discs, ellipse_shape, face_layer, gain_map,
+                     pixel_rays, room_layer, shift_layer, specular_layer, sphere_discs)
 from .rig import build_rig, move_rig
 from .subject import SubjectSpec
 
@@ -60,6 +62,7 @@ class SessionTruth:
     board_poses: np.ndarray
     board_visible: np.ndarray
     digitised: MarkerSet | None = None
+    cut: np.ndarray | None = None   # (F, C, M) fraction of each drawn marker hidden by an edge ([[render.cuts]])
     meta: dict = field(default_factory=dict)
 
 
@@ -125,6 +128,23 @@ def _board_path(spec: SubjectSpec, rng: np.random.Generator) -> tuple[np.ndarray
     R = R0 @ tilt
     t = pos - np.einsum("nij,j->ni", R, centre_b)
     return R, t
+
+
+def _cut_fractions(spec: SubjectSpec, names: tuple[str, ...], n_frames: int) -> np.ndarray:
+    """(F, C, M) the fraction of each marker's disc hidden by an edge in each view ([[render.cuts]])."""
+    cut = np.zeros((n_frames, len(spec.rig.names), len(names)))
+    t = np.arange(n_frames) / spec.rate_hz
+    for entry in spec.cuts:
+        if entry.marker not in names:
+            raise InputError(f"{spec.source}: render.cuts: marker {entry.marker!r} is not one of the marker set's "
+                             f"({', '.join(names)})")
+        on = np.ones(n_frames, bool)
+        if entry.blink_s is not None:
+            hidden, shown = entry.blink_s
+            on = np.mod(t, hidden + shown) < hidden
+        c, m = spec.rig.names.index(entry.camera), names.index(entry.marker)
+        cut[on, c, m] = np.maximum(cut[on, c, m], entry.fraction)
+    return cut
 
 
 def _occluder_events(spec: SubjectSpec, n_frames: int, n_markers: int, rng: np.random.Generator) -> np.ndarray:
@@ -233,6 +253,7 @@ def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> SessionPlan:
         radii_l.append(r_mid)
         amp_l.append(look.marker_dn * gain[iy, ix] * (rs.distance_m / dist) ** 2 * amp_factor)
     occluded = np.transpose(hidden, (1, 0, 2)) & seen
+    cut = np.where(visible, _cut_fractions(spec, face.names, F), 0.0)
 
     bR_w = R_wl @ board_R_lab
     bt_w = board_t_lab @ R_wl.T + t_wl
@@ -252,7 +273,8 @@ def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> SessionPlan:
         rig=rig, face=face, time_s=time_s, markers=markers, jaw_pose=jaw_pose_all[mid],
         head_pose=mo.rt_to_pose(hR[mid], ht[mid]), visible=visible, occluded=occluded, pixels=pixels,
         spurious=np.zeros((0, 7)), board_poses=mo.rt_to_pose(bR_w, bt_w), board_visible=board_visible,
-        digitised=digitised, meta={"cycles": [(cy.kind, cy.start_s, cy.period_s, cy.side) for cy in jaw.cycles]},
+        digitised=digitised, cut=cut,
+        meta={"cycles": [(cy.kind, cy.start_s, cy.period_s, cy.side) for cy in jaw.cycles]},
     )
     return SessionPlan(truth, spec, centres_l, shapes_l, radii_l, amp_l, seen, hR[mid] @ face.centre + ht[mid],
                  hR[mid][0], bR_w, bt_w, streams[6:6 + C])
@@ -264,7 +286,7 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
     cam = truth.rig[c]
     rng = plan.rngs[c]
     F = spec.n_frames
-    gain = gain_map(cam.width, cam.height, look.vignetting, look.gradient)
+    gain = gain_map(cam.width, cam.height, look.vignetting, look.gradient) * np.float32(spec.camera_gain[c])
     noise = NoiseSource(cam.width, cam.height, look.read_noise_dn, rng)
     static = room_layer(cam.width, cam.height, look, gain, rng)
     spurious = []
@@ -278,6 +300,11 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
     spurious += [[c, 0, F - 1, *p, *q] for p, q in zip(xy, ab)]
     # glints of a few frames near the face (moist lips, teeth, skin)
     skin = face_layer(cam, plan.face_centre_w[0], plan.head_R0, truth.face.axes, look, gain, rng)
+    spot = plan.head_R0 @ (spec.specular_at_m - truth.face.centre) + plan.face_centre_w[0]
+    shine = specular_layer(cam, spot, plan.head_R0 @ ellipsoid_normals(spec.specular_at_m, truth.face.centre,
+                                                                       truth.face.axes), look, gain)
+    if shine is not None:
+        skin = np.clip(skin + shine, 0, 255).astype(np.uint8)
     centre_px = cam.project(plan.face_centre_w)
     shift = centre_px - centre_px[0]
     n = spec.transient_reflections
@@ -294,6 +321,16 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
 
     centres, shapes, radii, amp = plan.centres[c], plan.shapes[c], plan.radii[c], plan.amplitude[c]
     visible, occluded = truth.visible[:, c], truth.occluded[:, c]
+    gain_c = np.float32(spec.camera_gain[c])
+    S = centres.shape[1]
+    cut = truth.cut[:, c]
+    cut_dir = np.zeros((cut.shape[1], 2))
+    cut_level = np.full(cut.shape[1], look.occluder_dn)
+    for entry in spec.cuts:
+        if entry.camera == cam.name:
+            m = truth.face.names.index(entry.marker)
+            cut_dir[m] = [np.cos(entry.angle_rad), np.sin(entry.angle_rad)]
+            cut_level[m] = entry.level_dn
     with VideoWriter(path, spec.rate_hz, cam.width, cam.height, spec.codec) as writer:
         for i in range(F):
             base = cv2.add(static, shift_layer(skin, shift[i])) if np.all(np.isfinite(shift[i])) else static
@@ -302,7 +339,11 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
             if glint.any():
                 draw_discs(frame, t_xy[glint, None], t_shape[glint], t_ab[glint].min(1), t_amp[glint], look, rng)
             m = visible[i]
-            draw_discs(frame, centres[i][:, m].transpose(1, 0, 2), shapes[i, m], radii[i, m], amp[i, m], look, rng)
+            draw_discs(frame, centres[i][:, m].transpose(1, 0, 2), shapes[i, m], radii[i, m], amp[i, m] * gain_c,
+                       look, rng)
+            m = cut[i] > 0
+            if m.any():   # an edge over part of the marker, moving with it (mid-exposure)
+                draw_cuts(frame, centres[i][S // 2, m], radii[i, m], cut_dir[m], cut[i, m], cut_level[m])
             m = occluded[i]
             if m.any():  # a dark occluder (a finger, a cup's rim) over the marker, a little off-centre
                 r = radii[i, m]

@@ -61,6 +61,20 @@ class MotionSpec:
 
 
 @dataclass(frozen=True)
+class CutSpec:
+    """A marker partly hidden in one view ([[render.cuts]]): the fraction of its disc behind
+    a straight edge on the side `angle_rad` (image: 0 right, pi/2 down), of grey level
+    `level_dn`; hidden `blink_s` = (on, off) seconds in turn, or always (None)."""
+
+    marker: str
+    camera: str
+    fraction: float
+    angle_rad: float
+    level_dn: float
+    blink_s: tuple[float, float] | None
+
+
+@dataclass(frozen=True)
 class SubjectSpec:
     """Everything the virtual rig needs to render one session (SI units)."""
 
@@ -86,6 +100,9 @@ class SubjectSpec:
     occlusion_s: np.ndarray
     static_reflections: int
     transient_reflections: int
+    camera_gain: np.ndarray     # (C,) each camera's gain over the look's levels
+    specular_at_m: np.ndarray   # (3,) the highlight's centre, jawlab anatomical frame
+    cuts: tuple[CutSpec, ...]
     board: Board
     calibration_frames: int
     calibration_rate_hz: float
@@ -123,6 +140,18 @@ def _per_camera(table: Section, key: str, n: int, width: int | None = None) -> n
 
 def _jaw_model(points: list[float]) -> np.ndarray:
     return jaw_model_to_jawlab(np.asarray(points, dtype=float))
+
+
+def _cut(entry: Section, cameras: list[str], look: Look) -> CutSpec:
+    """One [[render.cuts]] entry, checked."""
+    camera = entry.string("camera", choices=cameras)
+    fraction = entry.number("fraction", low=0, high=0.6, low_open=True)
+    blink = entry.numbers("blink_s", 2, low=0) if entry.has("blink_s") else None
+    if blink is not None and blink[0] <= 0:
+        raise entry.fail("blink_s", f"the time hidden must be positive, got {blink!r}")
+    level = entry.number("level_dn", low=0, high=255) if entry.has("level_dn") else look.occluder_dn
+    return CutSpec(entry.string("marker"), camera, fraction, np.radians(entry.number("angle_deg")), level,
+                   tuple(blink) if blink is not None else None)
 
 
 def merge_subject(defaults: Mapping, subject: Mapping, source: str) -> tuple[str, int, dict, dict]:
@@ -234,6 +263,9 @@ def subject_spec(name: str, seed: int, doc: Mapping, source: str) -> SubjectSpec
         occlusion_s=np.asarray(render.numbers("occlusion_s", 2, low=0)),
         static_reflections=render.integer("static_reflections", low=0),
         transient_reflections=render.integer("transient_reflections", low=0),
+        camera_gain=_per_camera(render, "camera_gain", n),
+        specular_at_m=_jaw_model(render.numbers("specular_at_mm", 3)),
+        cuts=tuple(_cut(entry, names, look) for entry in render.sections("cuts")),
         board=board, calibration_frames=cal.integer("frames", low=1),
         calibration_rate_hz=cal.number("rate_hz", **positive),
         calibration_hold_frames=cal.integer("hold_frames", low=0),

@@ -97,7 +97,7 @@ def _per_camera_rows(repeats: int, session) -> list[Row]:
     labels = {}
 
     def full(compiled=None):
-        labels[compiled] = track_videos(paths, rig, marker_set, config, compiled=compiled)[0]
+        labels[compiled] = track_videos(paths, rig, marker_set, config, compiled=compiled).pixels
 
     # interleave them so load from elsewhere on the machine hits them alike
     runs = (("full", full), ("threaded", decode_threaded), ("sequential", decode_sequential),

@@ -100,8 +100,11 @@ def test_rendered_session_tracks_as_the_reference_paths(rendered_session, config
     rig = truth.rig
     marker_set = load_marker_set(folder / "markers.toml")
     paths = [folder / "videos" / f"{name}.mp4" for name in rig.names]
-    ref, _, _ = track_videos(paths, rig, marker_set, config, compiled=False)
-    got, _, _ = track_videos(paths, rig, marker_set, config, compiled=True)
+    ref_tracked = track_videos(paths, rig, marker_set, config, compiled=False)
+    got_tracked = track_videos(paths, rig, marker_set, config, compiled=True)
+    ref, got = ref_tracked.pixels, got_tracked.pixels
+    # the labelled detections' measurements too (their quality)
+    np.testing.assert_allclose(got_tracked.detections, ref_tracked.detections, rtol=0, atol=1e-6)
     np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
     np.testing.assert_allclose(got[np.isfinite(got)], ref[np.isfinite(ref)], rtol=0, atol=1e-6)
     # and they are the markers' images

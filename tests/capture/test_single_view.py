@@ -52,8 +52,8 @@ def test_one_view_points_against_the_truth(config, marker_set):
     pixels[120:130, :, chin] = np.nan            # chin: no camera at all
     seen_by[100:200, jaw_right] = seen_by[150:250, forehead_left] = 1
     seen_by[120:130, chin] = 0
-    positions, reproj, n_views = triangulate_labelled(rig, pixels, config.triangulate, config.single_view,
-                                                      marker_set.body_indices())
+    tri = triangulate_labelled(rig, pixels, config, marker_set.body_indices())
+    positions, reproj, n_views = tri.positions, tri.reproj_px, tri.n_views
     # jaw_right in frames 120-129 has one triangulated body-mate (jaw_left) and its own ray:
     # 3 + 2 equations for the pose's 6 unknowns: not fixed, no point
     fixed = seen_by == 1
