@@ -173,7 +173,23 @@ def _triangulation_rows(repeats: int) -> list[Row]:
     rows.append(rate_row("triangulate() 4 views: undistort, reprojection error, view rejection",
                          lambda: triangulate(rig, pixels, config), n, "points/s", repeats, peer, n,
                          "cv2.triangulatePoints 2 views",
-                         note="the whole step reconstruct runs; the peer does only the linear solve"))
+                         note="the plain step (reconstruct's before capture.robust); the peer does only the linear solve"))
+    # the robust step reconstruct runs now (capture.robust: quality, leave-one-out, drops)
+    # beside the plain step it replaced, in the same run
+    from capture.detect import FIELDS
+    from capture.robust import expected_radius_px, robust_points
+
+    robust_config = load_reconstruct_config().robust
+    radii = np.full(n, 0.003)
+    rows_in = np.full((4, n, len(FIELDS)), np.nan)
+    rows_in[..., FIELDS.index("area")] = np.pi * (expected_radius_px(rig, X, radii) * rng.normal(1.1, 0.01, (4, n))) ** 2
+    rows_in[..., FIELDS.index("elongation")] = 1.0 + np.abs(rng.normal(0, 0.005, (4, n)))
+    rows.append(rate_row("robust_points 4 views: quality, leave-one-out, drops (reconstruct's step)",
+                         lambda: robust_points(rig, undistort(rig, pixels), rows_in, radii, robust_config,
+                                               config.reweight_iterations),
+                         n, "points/s", repeats, lambda: triangulate(rig, pixels, config), n,
+                         "triangulate() 4 views (the plain step, before)",
+                         note="same points; the robust step also undistorts"))
     return rows
 
 
