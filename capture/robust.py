@@ -19,10 +19,12 @@ though it passes every fixed gate. Such a view must not pull the point:
    the view that lies furthest is not always the biased one: a biased view pulls the
    others' points too); beyond `consistency_sigmas_down` a view's weight falls as
    (sigmas_down / z)^2.
-3. a marker left with fewer than two unbiased views is not triangulated from biased
-   ones: with one unbiased view it falls back to its rigid body along that view's ray
-   (capture.single_view); with none it is a gap, which the body's other markers fill
-   (pipeline.gaps).
+3. a marker seen by three or more views and left with fewer than two unbiased ones is
+   not triangulated from biased ones: with one unbiased view it falls back to its rigid
+   body along that view's ray (capture.single_view); with none it is a gap, which the
+   body's other markers fill (pipeline.gaps). A marker seen by two views keeps both (its
+   shape alone, with no third view to side with, is not evidence enough), each at its
+   quality's weight.
 
 Every view of every marker gets a status (`STATUS`) and a weight; `view_counts` sums the
 statuses per marker and camera. No threshold is a pixel count: each is a number of the
@@ -215,7 +217,11 @@ def robust_points(rig: Rig, xn: np.ndarray, detections: np.ndarray, radius_m: np
     status[down & (status == USED)] = DOWN_RESIDUAL
 
     # biased views go when two unbiased ones remain; with fewer the marker falls back to its body
-    good = seen & ~dropped & ~biased
+    # (a marker seen by two views only keeps both: its shape alone, without a third view to
+    # side with, is not evidence enough to leave it to a body that one view may not fix)
+    live = seen & ~dropped
+    biased &= (live.sum(axis=0) >= 3)[None]
+    good = live & ~biased
     enough = good.sum(axis=0) >= 2
     drop_biased = biased & ~dropped & enough[None]
     weight[drop_biased] = 0.0

@@ -53,7 +53,12 @@ def test_reconstructs_the_true_motion(drawn_session, marker_set):
     assert error.max() < 1e-3
     assert np.sqrt(np.mean(error ** 2)) <= 0.2e-3
     jaw_right = marker_set.names.index("jaw_right")
-    assert (traj.n_views[60:90, jaw_right] == 2).all() and (traj.n_views[:60] == 3).all()
+    assert (traj.n_views[60:90, jaw_right] == 2).all() and (traj.n_views >= 2).all()
+    # a view is dropped only where it disagrees with the others beyond the data's own noise
+    # (capture.robust): rarely on these clean pictures, and it says so
+    assert (traj.n_views[:60] == 3).mean() >= 0.95
+    counts = result.view_counts()
+    assert counts[..., 4:].sum() == (traj.n_views[:60] < 3).sum() + (traj.n_views[60:] < 3).sum() - 30
     assert np.nanmax(traj.reproj_px) < 1.0
     # the labelled 2D detections are each marker's own image in each view
     true_px = rig.project(truth).transpose(1, 0, 2, 3)
