@@ -104,8 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--paper", action="store_true", help="show the paper's Table III beside ours")
 
     p = sub.add_parser("replay", help="replay a scenario on the simulated 6-UPS robot with force control")
-    p.add_argument("scenario", type=Path, help="scenario TOML (see data/scenarios/)")
+    p.add_argument("scenario", help="scenario TOML, or a shipped scenario's name (data/scenarios/: fuzzy-10N, ...)")
     p.add_argument("--trajectory", type=Path, default=None, help="jaw_pose.parquet to replay")
+    p.add_argument("--surface", default=None, metavar="WORKSPACE.csv|Z_MM",
+                   help="the contact surface: a workspace table's z limit, or a height in mm about home "
+                        "(default: the scenario's, else the workspace.csv beside the trajectory)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: out/replay/<scenario>)")
 
     p = sub.add_parser("demo", help="run the whole chain on the sample in data/")

@@ -16,29 +16,33 @@ metrics.json has both (figures_apply).
 
 With --trajectory (a jaw pose table, the columns of jaw_pose.parquet) the platform replays
 that motion about its home pose instead of the scenario's [reference] motion, for as long
-as the trajectory lasts; the contact surface is then, unless the scenario sets
-contact.surface_z_m, home + the allowable workspace in z from the workspace.csv beside the
-trajectory (its max z for a surface above, its min z for one below).
+as the trajectory lasts. The contact surface: --surface (a height in mm about home, or a
+workspace.csv whose z limit it is), else the scenario's contact.surface_z_m, else home + the
+allowable workspace in z from the workspace.csv beside the trajectory (its max z for a
+surface above, its min z for one below).
 
-Every input is checked before anything is written; each file is written atomically.
+Every input and the output folder are checked before the simulation starts; the three files
+appear together or not at all (jawcore.atomic.ResultSet).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from jawcore import provenance
+from jawcore.atomic import ResultSet
 from jawcore.errors import InputError
 from jawcore.settings import read_toml
 from replay.control import load_control
 from replay.robot import load_robot
 from replay.scenario import Scenario, finite_or_none, load_scenario
-from replay.simulate import RunResult, simulate, trajectory_reference
+from replay.simulate import RunResult, motion_reference, simulate, trajectory_reference
 
 from .files import write_json, write_parquet
 from .tables import pose_to_columns, read_jaw_pose, read_workspace_csv
@@ -72,12 +76,12 @@ def replay_table(result: RunResult) -> tuple[pd.DataFrame, dict[str, str]]:
     return pd.DataFrame(cols), units
 
 
-def _surface_from_workspace(scenario: Scenario, trajectory: Path, home_z: float) -> Scenario:
-    """The scenario with its surface at home + the workspace limit in z beside `trajectory`."""
-    csv = trajectory.parent / "workspace.csv"
+def surface_from_workspace(scenario: Scenario, csv: Path, home_z: float, option: str = "") -> Scenario:
+    """The scenario with its surface at home + the allowable workspace limit in z of the workspace
+    table `csv` (its max z for a surface above, its min z for one below)."""
     if not csv.is_file():
-        raise InputError(f"{scenario.source}: contact.surface_z_m is not set and there is no workspace.csv "
-                         f"beside {trajectory} to take the allowable workspace in z from")
+        raise InputError(f"{option + ' ' if option else ''}{csv}: no such file (a workspace.csv gives the "
+                         f"contact surface: its z limit)")
     row = "max" if scenario.surface_side > 0 else "min"
     z_mm = float(read_workspace_csv(csv).loc[row, "z_mm"])
     if not math.isfinite(z_mm):
@@ -85,19 +89,42 @@ def _surface_from_workspace(scenario: Scenario, trajectory: Path, home_z: float)
     return scenario.with_surface(z=home_z + z_mm * 1e-3)
 
 
-def prepare(scenario_path: Path, trajectory: Path | None):
-    """Load and check everything a run needs: (scenario, robot, settings, reference or None)."""
+def surface_option(scenario: Scenario, surface: str | Path | float, home_z: float) -> Scenario:
+    """`--surface`: a number is the surface height in mm about the home pose; anything else names a
+    workspace table whose z limit sets it."""
+    try:
+        z_mm = float(surface)
+    except (TypeError, ValueError):
+        return surface_from_workspace(scenario, Path(surface), home_z, "--surface")
+    if not math.isfinite(z_mm):
+        raise InputError(f"--surface {surface}: must be a finite height in mm (about home) or a workspace.csv")
+    return scenario.with_surface(z=home_z + z_mm * 1e-3)
+
+
+def prepare(scenario_path: str | Path, trajectory: Path | None, surface: str | Path | float | None = None):
+    """Load and check everything a run needs: (scenario, robot, settings, reference or None).
+
+    The contact surface: `surface` if given (surface_option), else the scenario's
+    contact.surface_z_m, else (with a trajectory) the workspace.csv beside the trajectory."""
     scenario = load_scenario(scenario_path)
     robot = load_robot(scenario.robot_file)
     settings = load_control(scenario.control_file)
     dt = scenario.time_step or settings.time_step
+    home_z = float(robot.home_position[2])
+    if surface is not None:
+        scenario = surface_option(scenario, surface, home_z)
     reference = None
     if trajectory is not None:
         trajectory = Path(trajectory)
         time_s, pose = read_jaw_pose(trajectory)
         reference = trajectory_reference(robot, time_s, pose, dt, str(trajectory))
         if scenario.surface is None:
-            scenario = _surface_from_workspace(scenario, trajectory, float(robot.home_position[2]))
+            csv = trajectory.parent / "workspace.csv"
+            if not csv.is_file():
+                raise InputError(f"{scenario.source}: contact.surface_z_m is not set, no --surface was given and "
+                                 f"there is no workspace.csv beside {trajectory} to take the allowable workspace "
+                                 f"in z from")
+            scenario = surface_from_workspace(scenario, csv, home_z)
         duration = float(reference.time[-1])
         if scenario.final_window > duration:
             raise InputError(f"{trajectory}: lasts {duration:g} s, shorter than metrics.final_window_s "
@@ -107,7 +134,10 @@ def prepare(scenario_path: Path, trajectory: Path | None):
         raise InputError(f"{scenario.source}: has no [reference] motion: give it a trajectory to replay "
                          f"(--trajectory jaw_pose.parquet)")
     elif scenario.surface is None:
-        raise InputError(f"{scenario.source}: missing value 'contact.surface_z_m' (needed without --trajectory)")
+        raise InputError(f"{scenario.source}: missing value 'contact.surface_z_m' (needed without --trajectory "
+                         f"or --surface)")
+    if reference is None:
+        reference = motion_reference(robot, scenario, dt)  # checked against the robot's limits
     return scenario, robot, settings, reference
 
 
@@ -199,34 +229,70 @@ def metrics_markdown(metrics: dict) -> str:
     return "#### metrics.json\n\n```\n" + format_metrics(metrics) + "\n```\n"
 
 
-def run(args) -> int:
-    scenario, robot, settings, reference = prepare(Path(args.scenario), args.trajectory)
-    result = simulate(robot, settings, scenario, references=reference)[0]
-    metrics = metrics_json(result, scenario, trajectory=reference is not None)
-    table, units = replay_table(result)
-    out = Path(args.out) if args.out is not None else Path("out") / "replay" / scenario.name
-    meta = {"scenario": scenario.source, "control": scenario.control, "robot": robot.source,
-            "controller": settings.source, "trajectory": str(args.trajectory or ""),
-            "surface_z_m": repr(scenario.surface.z), "surface_side": metrics["surface_side"],
-            "surface_stiffness_n_per_m": repr(scenario.surface.stiffness), "time_step_s": repr(result.metrics["time_step_s"]),
-            "conventions": "platform poses in the base frame {B}: x y z of the platform origin (mm), "
-                           "rx ry rz extrinsic x-y-z Euler angles (deg); leg forces positive extend the leg; "
-                           "force_n the normal contact force the platform's sensor reads"}
-    # The Rerun recording (pipeline.rerun_log), written last: complete or absent.
-    from .rerun_log.recording import open_hint
-    from .rerun_log.robot import robot_run, write_replay_recording
+#: What `jawlab replay` writes, one set (jawcore.atomic.ResultSet).
+OUTPUTS = ("replay.parquet", "metrics.json", "replay.rrd")
 
-    # Every output records the files that set the run up, in full, and the inputs' content.
-    recorded = {"scenario": read_toml(scenario.source, "scenario TOML file"),
-                "robot": read_toml(robot.source, "robot TOML file"),
-                "control": read_toml(settings.source, "controller TOML file")}
-    inputs = [scenario.source, robot.source, settings.source] + ([args.trajectory] if args.trajectory else [])
-    with provenance.scope(settings=recorded, inputs=provenance.inputs(*inputs)):
-        write_parquet(out / "replay.parquet", table, units, meta)
-        write_json(out / "metrics.json", metrics)
-        rrd = write_replay_recording(out / "replay.rrd", robot_run(result, scenario.surface), robot.base_points,
-                                     robot.platform_points, scenario.name, notes=metrics_markdown(metrics))
-    print(format_metrics(metrics))
-    print(f"written: {out / 'replay.parquet'}, {out / 'metrics.json'}, {rrd}")
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """What `replay` did: the run (replay.simulate.RunResult), its scenario (with the surface it
+    used), robot and controller, metrics.json's content, the report text and the files written."""
+
+    run: RunResult
+    scenario: Scenario
+    robot: object
+    settings: object
+    metrics: dict
+    report: str
+    files: list[Path]
+
+
+def replay(scenario: str | Path, trajectory: str | Path | None = None, out: str | Path | None = None,
+           surface: str | Path | float | None = None) -> ReplayResult:
+    """Run a scenario (a file, or a shipped scenario's name) on the simulated robot and write
+    replay.parquet, metrics.json and replay.rrd into `out` (default out/replay/<scenario>) as one set.
+
+    trajectory: a jaw pose table to replay instead of the scenario's own motion; surface: the contact
+    surface (surface_option), over the scenario's. Every input and the output folder are checked
+    before the simulation starts; InputError names what is wrong."""
+    trajectory = Path(trajectory) if trajectory is not None else None
+    scenario_, robot, settings, reference = prepare(scenario, trajectory, surface)
+    dest = Path(out) if out is not None else Path("out") / "replay" / scenario_.name
+    with ResultSet(dest, "replay", expected=OUTPUTS) as rs:
+        result = simulate(robot, settings, scenario_, references=reference)[0]
+        metrics = metrics_json(result, scenario_, trajectory=trajectory is not None)
+        table, units = replay_table(result)
+        meta = {"scenario": scenario_.source, "control": scenario_.control, "robot": robot.source,
+                "controller": settings.source, "trajectory": str(trajectory or ""),
+                "surface_z_m": repr(scenario_.surface.z), "surface_side": metrics["surface_side"],
+                "surface_stiffness_n_per_m": repr(scenario_.surface.stiffness),
+                "time_step_s": repr(result.metrics["time_step_s"]),
+                "conventions": "platform poses in the base frame {B}: x y z of the platform origin (mm), "
+                               "rx ry rz extrinsic x-y-z Euler angles (deg); leg forces positive extend the leg; "
+                               "force_n the normal contact force the platform's sensor reads"}
+        from .rerun_log.robot import robot_run, write_replay_recording
+
+        # Every output records the files that set the run up, in full, and the inputs' content.
+        recorded = {"scenario": read_toml(scenario_.source, "scenario TOML file"),
+                    "robot": read_toml(robot.source, "robot TOML file"),
+                    "control": read_toml(settings.source, "controller TOML file")}
+        inputs = [scenario_.source, robot.source, settings.source] + ([trajectory] if trajectory else [])
+        with provenance.scope(settings=recorded, inputs=provenance.inputs(*inputs)):
+            write_parquet(rs.path("replay.parquet"), table, units, meta)
+            write_json(rs.path("metrics.json"), metrics)
+            write_replay_recording(rs.path("replay.rrd"), robot_run(result, scenario_.surface), robot.base_points,
+                                   robot.platform_points, scenario_.name, notes=metrics_markdown(metrics))
+    return ReplayResult(run=result, scenario=scenario_, robot=robot, settings=settings, metrics=metrics,
+                        report=format_metrics(metrics), files=[rs.dest / name for name in OUTPUTS])
+
+
+def run(args) -> int:
+    from .rerun_log.recording import open_hint
+
+    result = replay(args.scenario, getattr(args, "trajectory", None), getattr(args, "out", None),
+                    getattr(args, "surface", None))
+    print(result.report)
+    parquet, metrics, rrd = result.files
+    print(f"written: {parquet}, {metrics}, {rrd}")
     print(open_hint(rrd))
     return 0

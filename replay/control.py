@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from jawcore.paths import data_file
-from jawcore.settings import Section, read_toml
+from jawcore.settings import Section, layer, read_toml
 
 from .fuzzy import FuzzySystem, FuzzyVariable, check_variable, evaluate, snap_to_grid
 
@@ -349,13 +349,17 @@ def _fuzzy_variable(sec: Section, name: str, n_terms: int) -> FuzzyVariable:
 
 
 def load_control(path: str | Path | None = None) -> ControlSettings:
-    """Read and validate a controller TOML file (default data/control.toml).
+    """The controller settings: data/control.toml, with the file `path` (a user's settings, any
+    subset of its keys) layered over it (jawcore.settings.layer).
 
-    Unknown keys, missing values, wrong types or non-physical values raise InputError
-    naming the file and the key.
+    Unknown keys (with a suggestion), wrong types or non-physical values raise InputError
+    naming the file and the key. Every default is the shipped file's.
     """
+    doc = read_toml(DEFAULT_CONTROL, "controller TOML file")
     path = Path(path) if path is not None else DEFAULT_CONTROL
-    doc = Section(path, read_toml(path, "controller TOML file"))
+    if path.resolve() != DEFAULT_CONTROL.resolve():
+        doc = layer(doc, read_toml(path, "controller TOML file"), str(path))
+    doc = Section(path, doc)
     pid_s = doc.section("pid")
     pid = PidGains(p=pid_s.number("p_n_per_m", low=0.0, low_open=True),
                    i=pid_s.number("i_n_per_m_s", low=0.0),

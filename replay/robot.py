@@ -2,7 +2,8 @@
 
 `load_robot(path)` reads a file like `data/robot.toml` (its comments say what each key
 means) into a `Robot` whose arrays are in SI units (m, kg, rad). Any missing or
-non-physical value raises `replay.errors.InputError` naming the file and the key.
+non-physical value, and any key the reader does not know (with a suggestion), raises
+`jawcore.errors.InputError` naming the file and the key.
 """
 
 from __future__ import annotations
@@ -13,9 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jawcore.errors import InputError
 from jawcore.paths import data_file
-from jawcore.settings import read_toml
+from jawcore.settings import Section, read_toml
 
 #: The robot shipped with jawlab.
 DEFAULT_ROBOT = data_file("robot.toml")
@@ -91,62 +91,31 @@ def joint_circle(radius: float, angles: np.ndarray) -> np.ndarray:
     return np.stack([radius * np.cos(angles), radius * np.sin(angles), np.zeros_like(angles)], axis=1)
 
 
-class _Reader:
-    """Typed access to a TOML document by dotted key, raising InputError naming file and key."""
-
-    def __init__(self, path: Path, doc: dict):
-        self.path, self.doc = path, doc
-
-    def fail(self, key: str, problem: str) -> InputError:
-        return InputError(f"{self.path}: {key}: {problem}")
-
-    def get(self, key: str):
-        node = self.doc
-        for part in key.split("."):
-            if not isinstance(node, dict) or part not in node:
-                raise InputError(f"{self.path}: missing value '{key}'")
-            node = node[part]
-        return node
-
-    def number(self, key: str, low: float | None = None, high: float | None = None,
-               low_open: bool = True, what: str = "") -> float:
-        value = self.get(key)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.fail(key, f"must be a finite number, got {value!r}")
-        value = float(value)
-        if low is not None and (value <= low if low_open else value < low):
-            bound = f"> {low:g}" if low_open else f">= {low:g}"
-            raise self.fail(key, f"must be {bound}{what}, got {value:g}")
-        if high is not None and value > high:
-            raise self.fail(key, f"must be <= {high:g}{what}, got {value:g}")
-        return value
-
-    def numbers(self, key: str, shape: tuple[int, ...]) -> np.ndarray:
-        value = self.get(key)
-        try:
-            arr = np.array(value, dtype=float)
-        except (TypeError, ValueError):
-            raise self.fail(key, f"must be numbers of shape {shape}") from None
-        if arr.shape != shape:
-            raise self.fail(key, f"must have shape {shape}, got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise self.fail(key, "must be finite numbers")
-        return arr
+def _matrix(sec: Section, key: str, rows: int, cols: int) -> np.ndarray:
+    """A rows x cols table of finite numbers (a list of lists) from `sec`."""
+    value = sec.raw(key)
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise sec.fail(key, f"must be {rows} rows of {cols} numbers") from None
+    if arr.shape != (rows, cols) or not np.all(np.isfinite(arr)):
+        raise sec.fail(key, f"must be {rows} rows of {cols} finite numbers, got shape {arr.shape}")
+    return arr
 
 
-def _check_angles(r: _Reader, key: str, angles_deg: np.ndarray) -> None:
+def _check_angles(sec: Section, key: str, angles_deg: np.ndarray) -> None:
     wrapped = np.sort(np.mod(angles_deg, 360.0))
     gaps = np.diff(np.r_[wrapped, wrapped[0] + 360.0])
     if np.min(gaps) < 1e-6:
-        raise r.fail(key, "two joints at the same angle")
+        raise sec.fail(key, "two joints at the same angle")
 
 
-def _check_inertia_pair(r: _Reader, key: str) -> tuple[float, float]:
-    perp, axial = r.numbers(key, (2,))
+def _check_inertia_pair(sec: Section, key: str) -> tuple[float, float]:
+    perp, axial = sec.numbers(key, 2)
     if perp < 0 or axial < 0:
-        raise r.fail(key, f"inertia must not be negative, got [{perp:g}, {axial:g}]")
+        raise sec.fail(key, f"inertia must not be negative, got [{perp:g}, {axial:g}]")
     if axial > 2 * perp + 1e-15:  # triangle inequality of a body of revolution: I_axial <= 2 I_perp
-        raise r.fail(key, f"axial inertia {axial:g} exceeds twice the perpendicular one {perp:g}: no real body has it")
+        raise sec.fail(key, f"axial inertia {axial:g} exceeds twice the perpendicular one {perp:g}: no real body has it")
     return float(perp), float(axial)
 
 
@@ -165,51 +134,52 @@ def load_robot(path: str | Path | None = None) -> Robot:
     that exclude the home pose, joint limits outside (0, 90] degrees, a singular home pose).
     """
     path = Path(path) if path is not None else DEFAULT_ROBOT
-    doc = read_toml(path, "robot TOML file")
-    r = _Reader(path, doc)
+    doc = Section(path, read_toml(path, "robot TOML file"))
+    name = doc.string("name") if doc.has("name") else path.stem
+    base, platform, leg = doc.section("base"), doc.section("platform"), doc.section("leg")
+    base_radius = base.number("radius_m", low=0.0, low_open=True)
+    platform_radius = platform.number("radius_m", low=0.0, low_open=True)
+    base_deg = np.array(base.numbers("joint_angles_deg", 6))
+    platform_deg = np.array(platform.numbers("joint_angles_deg", 6))
+    _check_angles(base, "joint_angles_deg", base_deg)
+    _check_angles(platform, "joint_angles_deg", platform_deg)
+    home_height = platform.number("home_height_m", low=0.0, low_open=True)
 
-    name = str(doc.get("name", path.stem))
-    base_radius = r.number("base.radius_m", 0.0)
-    platform_radius = r.number("platform.radius_m", 0.0)
-    base_deg = r.numbers("base.joint_angles_deg", (6,))
-    platform_deg = r.numbers("platform.joint_angles_deg", (6,))
-    _check_angles(r, "base.joint_angles_deg", base_deg)
-    _check_angles(r, "platform.joint_angles_deg", platform_deg)
-    home_height = r.number("platform.home_height_m", 0.0)
-
-    platform_mass = r.number("platform.mass_kg", 0.0, what=" kg")
-    platform_com = r.numbers("platform.com_m", (3,))
-    platform_inertia = r.numbers("platform.inertia_kg_m2", (3, 3))
+    platform_mass = platform.number("mass_kg", low=0.0, low_open=True)
+    platform_com = np.array(platform.numbers("com_m", 3))
+    platform_inertia = _matrix(platform, "inertia_kg_m2", 3, 3)
     if not np.allclose(platform_inertia, platform_inertia.T, rtol=0, atol=1e-12 * np.abs(platform_inertia).max()):
-        raise r.fail("platform.inertia_kg_m2", "must be symmetric")
+        raise platform.fail("inertia_kg_m2", "must be symmetric")
     principal = np.linalg.eigvalsh(platform_inertia)
     if principal[0] <= 0:
-        raise r.fail("platform.inertia_kg_m2", f"must be positive definite (principal moments {principal})")
+        raise platform.fail("inertia_kg_m2", f"must be positive definite (principal moments {principal})")
     if 2 * principal.max() > principal.sum() * (1 + 1e-9):
-        raise r.fail("platform.inertia_kg_m2", "principal moments violate the triangle inequality: no real body has them")
+        raise platform.fail("inertia_kg_m2", "principal moments violate the triangle inequality: no real body has them")
 
-    cyl_mass = r.number("leg.cylinder.mass_kg", 0.0, low_open=False, what=" kg")
-    cyl_length = r.number("leg.cylinder.length_m", 0.0)
-    cyl_com = r.number("leg.cylinder.com_from_base_joint_m", 0.0, cyl_length, low_open=False,
-                       what=" m (within the cylinder)")
-    cyl_inertia = _check_inertia_pair(r, "leg.cylinder.inertia_kg_m2")
-    pis_mass = r.number("leg.piston.mass_kg", 0.0, low_open=False, what=" kg")
-    pis_length = r.number("leg.piston.length_m", 0.0)
-    pis_com = r.number("leg.piston.com_from_platform_joint_m", 0.0, pis_length, low_open=False,
-                       what=" m (within the piston)")
-    pis_inertia = _check_inertia_pair(r, "leg.piston.inertia_kg_m2")
+    cyl, pis = leg.section("cylinder"), leg.section("piston")
+    cyl_mass = cyl.number("mass_kg", low=0.0)
+    cyl_length = cyl.number("length_m", low=0.0, low_open=True)
+    cyl_com = cyl.number("com_from_base_joint_m", low=0.0, high=cyl_length)
+    cyl_inertia = _check_inertia_pair(cyl, "inertia_kg_m2")
+    pis_mass = pis.number("mass_kg", low=0.0)
+    pis_length = pis.number("length_m", low=0.0, low_open=True)
+    pis_com = pis.number("com_from_platform_joint_m", low=0.0, high=pis_length)
+    pis_inertia = _check_inertia_pair(pis, "inertia_kg_m2")
 
-    stroke_min = r.number("leg.stroke_min_m", 0.0)
-    stroke_max = r.number("leg.stroke_max_m", stroke_min, what=" (above leg.stroke_min_m)")
-    base_max = r.number("base.joint_max_angle_deg", 0.0, 90.0)
-    platform_max = r.number("platform.joint_max_angle_deg", 0.0, 90.0)
-    gravity = r.numbers("environment.gravity_m_s2", (3,))
-    char_length = r.number("conditioning.characteristic_length_m", 0.0)
-    max_cond = r.number("conditioning.max_condition_number", 1.0)
-    ws_min = r.numbers("jaw_workspace.min", (6,))
-    ws_max = r.numbers("jaw_workspace.max", (6,))
+    stroke_min = leg.number("stroke_min_m", low=0.0, low_open=True)
+    stroke_max = leg.number("stroke_max_m", low=stroke_min, low_open=True)
+    base_max = base.number("joint_max_angle_deg", low=0.0, high=90.0, low_open=True)
+    platform_max = platform.number("joint_max_angle_deg", low=0.0, high=90.0, low_open=True)
+    gravity = np.array(doc.section("environment").numbers("gravity_m_s2", 3))
+    cond_sec = doc.section("conditioning")
+    char_length = cond_sec.number("characteristic_length_m", low=0.0, low_open=True)
+    max_cond = cond_sec.number("max_condition_number", low=1.0, low_open=True)
+    ws = doc.section("jaw_workspace")
+    ws_min = np.array(ws.numbers("min", 6))
+    ws_max = np.array(ws.numbers("max", 6))
+    doc.finish()
     if np.any(ws_min > ws_max):
-        raise r.fail("jaw_workspace", "min must not exceed max")
+        raise ws.fail("min", "must not exceed max")
 
     base_points = joint_circle(base_radius, np.deg2rad(base_deg))
     platform_points = joint_circle(platform_radius, np.deg2rad(platform_deg))
@@ -218,18 +188,18 @@ def load_robot(path: str | Path | None = None) -> Robot:
     home_lengths = np.linalg.norm(legs, axis=1)
     bad = np.flatnonzero((home_lengths < stroke_min) | (home_lengths > stroke_max))
     if bad.size:
-        raise r.fail("leg", f"home leg length {home_lengths[bad[0]]:.4f} m of leg {bad[0] + 1} is outside "
+        raise leg.fail("stroke_min_m", f"home leg length {home_lengths[bad[0]]:.4f} m of leg {bad[0] + 1} is outside "
                              f"the stroke {stroke_min:g}-{stroke_max:g} m")
     if stroke_min < pis_com or stroke_min < cyl_com:
-        raise r.fail("leg.stroke_min_m", "is shorter than the COM distances of cylinder or piston")
+        raise leg.fail("stroke_min_m", "is shorter than the COM distances of cylinder or piston")
     directions = legs / home_lengths[:, None]
     if np.min(directions[:, 2]) < 1e-3:
-        raise r.fail("platform.home_height_m", "a leg is horizontal at home: the U-joint axes are undefined")
+        raise platform.fail("home_height_m", "a leg is horizontal at home: the U-joint axes are undefined")
     # A singular home pose means the geometry cannot hold the platform at all.
     jac = np.hstack([directions, np.cross(platform_points, directions) / char_length])
     cond = np.linalg.cond(jac)
     if not np.isfinite(cond) or cond > max_cond:
-        raise r.fail("base/platform", f"the home pose is singular or badly conditioned (condition number {cond:.3g}, "
+        raise base.fail("radius_m", f"the home pose is singular or badly conditioned (condition number {cond:.3g}, "
                                       f"limit {max_cond:g}); check radii and joint angles")
 
     return Robot(

@@ -45,8 +45,9 @@ from pathlib import Path
 import numpy as np
 
 from jawcore.errors import InputError
+from jawcore.paths import data_file
 from jawcore.runs import runs as phase_runs
-from jawcore.settings import Section, read_toml
+from jawcore.settings import Section, read_toml, suggestion
 
 from .contact import Surface
 
@@ -61,8 +62,8 @@ class ReferenceMotion:
     start_z: float
     target_z: float
     ramp: float
-    sine_amplitude: float = 0.0
-    sine_frequency: float = 0.0
+    sine_amplitude: float
+    sine_frequency: float
 
     def z(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """z (N,) m and dz/dt (N,) m/s at times t (N,) s."""
@@ -127,12 +128,49 @@ class Scenario:
         return np.where(np.asarray(t) >= self.force_step_time, self.force_ref, 0.0)
 
 
+#: The values a scenario takes for the optional keys it does not give.
+SCENARIO_DEFAULTS = data_file("scenario.toml")
+#: The shipped scenarios, found by name (`jawlab replay fuzzy-10N`).
+SCENARIO_DIR = data_file("scenarios")
+
+
+def _defaults() -> dict:
+    doc = Section(SCENARIO_DEFAULTS, read_toml(SCENARIO_DEFAULTS, "scenario defaults file"))
+    out = {"description": doc.string("description"),
+           "step_time_s": doc.section("force").number("step_time_s", low=0.0),
+           "point_m": doc.section("contact").numbers("point_m", 3)}
+    ref = doc.section("reference")
+    out.update(sine_amplitude_m=ref.number("sine_amplitude_m", low=0.0),
+               sine_frequency_hz=ref.number("sine_frequency_hz", low=0.0))
+    doc.finish()
+    return out
+
+
+def scenario_names() -> list[str]:
+    """The names of the shipped scenarios (data/scenarios/*.toml)."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def find_scenario(name_or_path: str | Path) -> Path:
+    """A scenario file: the path itself if it exists, else the shipped scenario of that name
+    (`fuzzy-10N` is data/scenarios/fuzzy-10N.toml); InputError naming the close names otherwise."""
+    path = Path(name_or_path)
+    if path.exists() or path.suffix == ".toml" or len(path.parts) > 1:
+        return path
+    shipped = SCENARIO_DIR / f"{path.name}.toml"
+    if shipped.is_file():
+        return shipped
+    raise InputError(f"{name_or_path}: no such scenario file, nor a shipped scenario of that name"
+                     f"{suggestion(path.name, scenario_names())} (shipped: {', '.join(scenario_names())})")
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file."""
-    path = Path(path)
+    """Read and validate a scenario TOML file (or a shipped scenario's name, find_scenario)."""
+    path = find_scenario(path)
+    defaults = _defaults()
     doc = Section(path, read_toml(path, "scenario TOML file"))
-    name = doc.string("name", path.stem)
-    description = doc.string("description", "")
+    name = doc.string("name") if doc.has("name") else path.stem
+    description = doc.string("description", defaults["description"])
     control = doc.string("control", choices=CONTROL_MODES)
     # Without a [reference] motion the scenario is for replaying a trajectory, which sets the duration.
     duration = (doc.number("duration_s", low=0.0, low_open=True)
@@ -154,12 +192,12 @@ def load_scenario(path: str | Path) -> Scenario:
 
     force = doc.section("force")
     force_ref = force.number("reference_n", low=0.0, low_open=True)
-    step_time = force.number("step_time_s", 0.0, low=0.0)
+    step_time = force.number("step_time_s", defaults["step_time_s"], low=0.0)
 
     contact = doc.section("contact")
     side = SIDES[contact.string("side", choices=tuple(SIDES))]
     stiffness = contact.number("stiffness_n_per_m", low=0.0, low_open=True)
-    point = np.array(contact.numbers("point_m", 3, [0.0, 0.0, 0.0]))
+    point = np.array(contact.numbers("point_m", 3, defaults["point_m"]))
     surface = None
     if contact.has("surface_z_m"):
         surface = Surface(z=contact.number("surface_z_m"), side=side, stiffness=stiffness, point=point)
@@ -173,8 +211,8 @@ def load_scenario(path: str | Path) -> Scenario:
             start_z=ref.number("start_z_m", low=0.0, low_open=True),
             target_z=ref.number("target_z_m", low=0.0, low_open=True),
             ramp=ref.number("ramp_s", low=0.0),
-            sine_amplitude=ref.number("sine_amplitude_m", 0.0, low=0.0),
-            sine_frequency=ref.number("sine_frequency_hz", 0.0, low=0.0))
+            sine_amplitude=ref.number("sine_amplitude_m", defaults["sine_amplitude_m"], low=0.0),
+            sine_frequency=ref.number("sine_frequency_hz", defaults["sine_frequency_hz"], low=0.0))
 
     met = doc.section("metrics")
     transient = met.number("transient_s", low=0.0)

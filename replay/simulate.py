@@ -107,7 +107,8 @@ class RunResult:
 # --- setting a run up -------------------------------------------------------------------------
 
 def motion_reference(robot: Robot, scenario: Scenario, dt: float) -> Reference:
-    """The scenario's own reference motion sampled every dt over its duration."""
+    """The scenario's own reference motion sampled every dt over its duration; InputError if it
+    leaves the robot's stroke or joint-angle limits anywhere."""
     if scenario.reference is None:
         raise InputError(f"{scenario.source}: no [reference] motion and no trajectory given")
     n = int(round(scenario.duration / dt)) + 1
@@ -118,6 +119,8 @@ def motion_reference(robot: Robot, scenario: Scenario, dt: float) -> Reference:
     pose[:, 2] = z
     twist = np.zeros((n, 6))
     twist[:, 2] = dz
+    p, R = pose_to_matrix(pose)
+    require_within_limits(robot, p, R, f"{scenario.source}: the [reference] motion (samples every {dt:g} s)")
     return Reference(t, pose, twist)
 
 

@@ -152,3 +152,51 @@ def test_bad_input_is_one_clear_error_and_nothing_is_written(tmp_path, data_dir,
     assert err.count("\n") == 0 and expected in err, err
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]  # nothing new, nothing half-written
     assert (out / "metrics.json").read_text() == "earlier results\n"
+
+
+def test_a_shipped_scenario_by_name_and_the_surface_as_an_option(tmp_path, session):
+    out = tmp_path / "run"
+    # --surface as a height about home (mm): 1 mm above home instead of the workspace beside it
+    assert run_cli("chewing-replay", "--trajectory", session / "jaw_pose.parquet", "--surface", "1.0",
+                   "--out", out) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["scenario"] == "chewing-replay" and metrics["surface_z_m"] == pytest.approx(0.101, abs=1e-12)
+    # --surface as a workspace table somewhere else: its max z
+    other = tmp_path / "elsewhere.csv"
+    write_workspace_csv(other, workspace_to_frame(np.zeros(6), np.array([0, 0, 0.0005, 0, 0, 0])))
+    assert run_cli("chewing-replay", "--trajectory", session / "jaw_pose.parquet", "--surface", other,
+                   "--out", out) == 0
+    assert json.loads((out / "metrics.json").read_text())["surface_z_m"] == pytest.approx(0.1005, abs=1e-12)
+
+
+@pytest.mark.parametrize("case, expected", [
+    ("misspelt name", "did you mean 'fuzzy-10N'"),
+    ("out is a file", "is a file, not a folder"),
+    ("out under a file", "is a file, not a folder"),
+    ("control typo", "unknown key 'safety.max_contact_forse_n' (did you mean 'safety.max_contact_force_n'?)"),
+])
+def test_bad_names_and_outputs_fail_before_the_simulation(tmp_path, data_dir, capsys, monkeypatch, case, expected):
+    import replay.simulate
+
+    def no_simulation(*a, **k):
+        raise AssertionError("the simulation ran before the input was checked")
+
+    monkeypatch.setattr("pipeline.replay_run.simulate", no_simulation)
+    scen, out = "fuzzy-10N", tmp_path / "run"
+    if case == "misspelt name":
+        scen = "fuzy-10N"
+    elif case == "out is a file":
+        out.write_text("mine\n")
+    elif case == "out under a file":
+        (tmp_path / "f").write_text("mine\n")
+        out = tmp_path / "f" / "run"
+    elif case == "control typo":
+        control = tmp_path / "control.toml"
+        control.write_text((data_dir / "control.toml").read_text().replace("max_contact_force_n", "max_contact_forse_n"))
+        scen = tmp_path / "s.toml"
+        scen.write_text((data_dir / "scenarios" / "fuzzy-10N.toml").read_text().replace(
+            'control = "fuzzy"', f'control = "fuzzy"\ncontrol_file = "{control}"'))
+    assert run_cli(scen, "--out", out) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and expected in err, err
+    assert replay.simulate.simulate is not no_simulation

@@ -255,7 +255,8 @@ def test_control_file_errors_name_file_and_key(tmp_path, data_dir):
     text = (data_dir / "control.toml").read_text()
     cases = {
         "unknown": (text.replace("[pid]\n", "[pid]\nf_n = 3.0\n"), "pid.f_n"),
-        "missing": (text.replace("d_n_s_per_m = 200.0\n", ""), "pid.d_n_s_per_m"),
+        "typo": (text.replace("d_n_s_per_m = 200.0\n", "d_n_s_per_n = 200.0\n"), "did you mean 'pid.d_n_s_per_m'"),
+        "table": (text.replace("[pid]\n", "[pid.extra]\nx = 1\n[pid]\n"), "pid.extra"),
         "type": (text.replace("p_n_per_m = 15000.0", 'p_n_per_m = "stiff"'), "pid.p_n_per_m"),
         "negative": (text.replace("stiffness_n_per_m = 600.0", "stiffness_n_per_m = -600.0"),
                      "impedance.stiffness_n_per_m"),
@@ -267,6 +268,11 @@ def test_control_file_errors_name_file_and_key(tmp_path, data_dir):
         with pytest.raises(InputError) as info:
             load_control(path)
         assert str(path) in str(info.value) and key in str(info.value), (name, str(info.value))
+    # A user's file holds what it changes; the rest is data/control.toml's (layered over it).
+    few = tmp_path / "few.toml"
+    few.write_text("[pid]\np_n_per_m = 20000.0\n")
+    mine = load_control(few)
+    assert mine.pid.p == 20000.0 and mine.pid.d == 200.0 and mine.source == str(few)
     with pytest.raises(InputError, match="no such file"):
         load_control(tmp_path / "absent.toml")
     bad = tmp_path / "bad.toml"

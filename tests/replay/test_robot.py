@@ -47,8 +47,8 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
     (r"^stroke_max_m = .*$", "", r"missing value 'leg\.stroke_max_m'"),
     (r"^\[environment\]\ngravity_m_s2 = .*$", "[environment]", r"missing value 'environment\.gravity_m_s2'"),
     (r"^radius_m = 0\.12 ", "radius_m = 0.0 ", r"base\.radius_m: must be > 0"),
-    (r"^mass_kg = 0\.5 ", "mass_kg = -0.5 ", r"platform\.mass_kg: must be > 0 kg, got -0\.5"),
-    (r"^mass_kg = 0\.05$", "mass_kg = -0.05", r"leg\.cylinder\.mass_kg: must be >= 0 kg, got -0\.05"),
+    (r"^mass_kg = 0\.5 ", "mass_kg = -0.5 ", r"platform\.mass_kg: must be > 0, got -0\.5"),
+    (r"^mass_kg = 0\.05$", "mass_kg = -0.05", r"leg\.cylinder\.mass_kg: must be >= 0, got -0\.05"),
     (r"^inertia_kg_m2 = \[2\.0e-5, 5\.4e-7\]", "inertia_kg_m2 = [-2.0e-5, 5.4e-7]",
      r"leg\.piston\.inertia_kg_m2: inertia must not be negative"),
     (r"^inertia_kg_m2 = \[3\.5e-5, 2\.5e-6\]", "inertia_kg_m2 = [1e-6, 2.5e-6]",
@@ -59,7 +59,7 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
     (r"^stroke_max_m = 0\.155", "stroke_max_m = 0.07", r"leg\.stroke_max_m: must be > 0\.075"),
     (r"^joint_angles_deg = \[15, ", "joint_angles_deg = [105, ", r"base\.joint_angles_deg: two joints at the same angle"),
     (r"^joint_angles_deg = \[15, 105, 135, 225, 255, 345\]", "joint_angles_deg = [15, 105, 135]",
-     r"base\.joint_angles_deg: must have shape \(6,\)"),
+     r"base\.joint_angles_deg: must have 6 numbers, got 3"),
     (r"^home_height_m = 0\.10", 'home_height_m = "tall"', r"platform\.home_height_m: must be a finite number"),
     (r"^joint_max_angle_deg = 35\.0", "joint_max_angle_deg = 120.0", r"base\.joint_max_angle_deg: must be <= 90"),
     (r"^characteristic_length_m = 0\.07", "characteristic_length_m = 0", r"characteristic_length_m: must be > 0"),
@@ -73,6 +73,22 @@ def test_bad_robot_file_names_file_and_problem(tmp_path, old, new, expected):
     assert message.startswith(str(path)), message
     assert re.search(expected, message), message
     assert "\n" not in message
+
+
+@pytest.mark.parametrize("old, new, expected", [
+    (r"^joint_max_angle_deg = 35\.0", "joint_max_angel_deg = 35.0",
+     r"missing value 'base\.joint_max_angle_deg' \(found 'base\.joint_max_angel_deg'"),
+    (r"^joint_max_angle_deg = 35\.0", "joint_max_angle_deg = 35.0\njoint_max_angel_deg = 30.0",
+     r"unknown key 'base\.joint_max_angel_deg' \(did you mean 'base\.joint_max_angle_deg'\?\)"),
+    (r"^\[environment\]", "[extra]\nvalue = 1\n\n[environment]", r"unknown table 'extra'"),
+    (r"^mass_kg = 0\.03$", "mass_kg = 0.03\nmas_kg = 0.03", r"unknown key 'leg\.piston\.mas_kg' \(did you mean 'leg\.piston\.mass_kg'\?\)"),
+])
+def test_a_misspelt_key_or_an_extra_table_is_an_error_with_a_suggestion(tmp_path, old, new, expected):
+    # issue 11: read strictly, never a silent default
+    path = _variant(tmp_path, old, new)
+    with pytest.raises(InputError, match=expected) as info:
+        load_robot(path)
+    assert str(info.value).startswith(str(path))
 
 
 def test_singular_geometry_is_refused(tmp_path):

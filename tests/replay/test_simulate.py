@@ -37,7 +37,7 @@ def series_spring_force(s, K):
 
 def test_at_rest_out_of_contact_the_platform_holds_its_pose(robot, settings, data_dir):
     s = dataclasses.replace(scenario(data_dir, "fuzzy-10N").with_surface(z=0.2), duration=1.0, final_window=0.1,
-                            transient=0.0, reference=ReferenceMotion(0.1, 0.1, 0.0))
+                            transient=0.0, reference=ReferenceMotion(0.1, 0.1, 0.0, 0.0, 0.0))
     r = simulate(robot, settings, s)[0]
     np.testing.assert_allclose(r.pose, np.tile([0, 0, 0.1, 0, 0, 0], (len(r.time), 1)), atol=1e-9)
     assert not r.force.any()
@@ -86,10 +86,10 @@ def test_fuzzy_5N_sine_tracks_the_force_for_any_surface(robot, settings, data_di
 def test_safety_holds_the_force_below_its_maximum(robot, settings, data_dir):
     # Pure impedance told 33 mm into a 3000 N/m surface would settle at 500 N/m * 33 mm = 16.5 N.
     s = dataclasses.replace(scenario(data_dir, "impedance-10N").with_surface(stiffness=3000.0), duration=3.0,
-                            reference=ReferenceMotion(0.100, 0.135, 0.5), final_window=0.5)
+                            reference=ReferenceMotion(0.100, 0.135, 0.5, 0.0, 0.0), final_window=0.5)
     assert series_spring_force(s, settings.impedance.stiffness) > settings.safety.max_contact_force
     fast = dataclasses.replace(scenario(data_dir, "fuzzy-10N").with_surface(stiffness=3000.0), duration=3.0,
-                               reference=ReferenceMotion(0.100, 0.130, 0.05))  # a 0.1 s slam onto the surface
+                               reference=ReferenceMotion(0.100, 0.130, 0.05, 0.0, 0.0))  # a 0.1 s slam onto the surface
     held, slam = simulate(robot, settings, [s, fast])
     assert held.force_limited and held.metrics["force_limited"]
     assert held.force.max() < settings.safety.max_contact_force
@@ -100,7 +100,7 @@ def test_safety_holds_the_force_below_its_maximum(robot, settings, data_dir):
 
 def test_safety_keeps_the_strokes_inside_their_limits(robot, settings, data_dir):
     s = dataclasses.replace(scenario(data_dir, "impedance-10N").with_surface(z=0.2), duration=1.5,
-                            reference=ReferenceMotion(0.100, 0.150, 0.5), final_window=0.5)
+                            reference=ReferenceMotion(0.100, 0.150, 0.5, 0.0, 0.0), final_window=0.5)
     r = simulate(robot, settings, s)[0]
     assert r.stroke_limited and r.metrics["stroke_limited"] and r.stroke_limited_s > 0.5
     assert robot.stroke_min <= r.leg_lengths.min() and r.leg_lengths.max() <= robot.stroke_max
@@ -165,9 +165,9 @@ def test_the_step_on_floats_is_the_vectorised_step(robot, settings, data_dir):
     tilted = dataclasses.replace(scenario(data_dir, "fuzzy-10N"), duration=1.5, final_window=0.1,
                                  contact_point=np.array([0.03, -0.02, 0.01])).with_surface()
     guarded = dataclasses.replace(scenario(data_dir, "impedance-10N").with_surface(stiffness=3000.0), duration=1.5,
-                                  reference=ReferenceMotion(0.100, 0.135, 0.5), final_window=0.5)
+                                  reference=ReferenceMotion(0.100, 0.135, 0.5, 0.0, 0.0), final_window=0.5)
     clamped = dataclasses.replace(scenario(data_dir, "impedance-10N").with_surface(z=0.2), duration=1.5,
-                                  reference=ReferenceMotion(0.100, 0.150, 0.5), final_window=0.5)
+                                  reference=ReferenceMotion(0.100, 0.150, 0.5, 0.0, 0.0), final_window=0.5)
     t = np.arange(0, 1.5 + 1e-9, 0.01)
     jaw = trajectory_reference(robot, t, chewing_pose(t), settings.time_step)
     chew = dataclasses.replace(scenario(data_dir, "fuzzy-5N-sine"), duration=jaw.time[-1], transient=0.0,
