@@ -37,7 +37,10 @@ class Surface:
 
 
 def penetration(surface: Surface, z: np.ndarray) -> np.ndarray:
-    """Signed depth (m) of contact-point heights z past the surface; > 0 in contact."""
+    """Signed depth (m) of contact-point heights z past the surface; > 0 in contact.
+
+    `surface` may also hold (N,) arrays of side, z and stiffness (one surface per run, with
+    z (N,)): the closed loop's runs each have their own (replay.simulate)."""
     return surface.side * (np.asarray(z, dtype=float) - surface.z)
 
 
@@ -46,16 +49,23 @@ def contact_force(surface: Surface, z: np.ndarray) -> np.ndarray:
     return surface.stiffness * np.maximum(penetration(surface, z), 0.0)
 
 
+def contact_offset(surface: Surface, R: np.ndarray) -> np.ndarray:
+    """(N, 3) the contact point's offset from the platform origin, base frame, for R (N, 3, 3);
+    surface.point is (3,) or one per run (N, 3)."""
+    R = np.reshape(R, (-1, 3, 3))
+    return np.einsum("nij,nj->ni", R, np.broadcast_to(surface.point, (len(R), 3)))
+
+
 def contact_wrench(surface: Surface, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Normal force (N,) N and the wrench (N, 6) [force, moment about the platform origin] the
     surface applies ON the platform, base frame, for poses p (N, 3), R (N, 3, 3)."""
-    R = np.reshape(R, (-1, 3, 3))
-    offset = R @ surface.point
+    offset = contact_offset(surface, R)
     z = np.reshape(p, (-1, 3))[:, 2] + offset[:, 2]
     F = contact_force(surface, z)
-    f = np.zeros((len(F), 3))
-    f[:, 2] = -surface.side * F  # pushes the platform back out of the surface
-    return F, np.hstack([f, np.cross(offset, f)])
+    fz = -surface.side * F  # pushes the platform back out of the surface
+    # [0, 0, fz] and offset x [0, 0, fz]
+    zero = np.zeros_like(F)
+    return F, np.stack([zero, zero, fz, offset[:, 1] * fz, -offset[:, 0] * fz, zero], axis=1)
 
 
 def sensor_wrench(R: np.ndarray, wrench: np.ndarray) -> np.ndarray:

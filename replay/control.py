@@ -5,7 +5,7 @@ Signal flow each control step (one time step dt):
   force sensor F  ──▶ rate of force dF/dt (filtered difference)
   (F_ref - F, dF/dt) ──▶ fuzzy block ──▶ dG/dt ──▶ integrator ──▶ filter gain G      [fuzzy mode only]
   G F_ref - F ──▶ impedance filter (eq. 8, z only) ──▶ offset d of the z reference
-  safety: d capped where the estimated force reaches the guard (force_guard_depth)
+  safety: d pulled back when the force predicted from F and dF/dt passes the guard (ForceLoop)
   modified reference pose (z_r + s d, other axes as referenced) ──▶ IK ──▶ PID (eq. 7) ──▶ leg forces
 
 The impedance filter is eq. 8 along the surface normal s (+1 when the surface bounds z
@@ -57,7 +57,7 @@ import numpy as np
 from jawcore.paths import data_file
 from jawcore.settings import Section, layer, read_toml
 
-from .fuzzy import FuzzySystem, FuzzyVariable, check_variable, evaluate, snap_to_grid
+from .fuzzy import FuzzySystem, FuzzyVariable, check_variable, evaluate, evaluate_batch, snap_to_grid
 
 #: The controller settings shipped with jawlab.
 DEFAULT_CONTROL = data_file("control.toml")
@@ -85,14 +85,19 @@ class ImpedanceParams:
 class Safety:
     """The safety layer.
 
-    max_contact_force: N, the contact force is held below it. guard_fraction: the
-    modified reference is capped where the estimated force reaches this fraction of the
-    maximum (the rest is margin for the position loop's lag). stroke_margin: m, the
-    reference leg lengths stay this far inside the stroke limits.
+    max_contact_force: N, the contact force is held below it. max_reference_force: N, the
+    largest reference force a scenario may ask for. impact_force: N, what meeting the surface may
+    add to the force before the guard acts (it paces the approach). guard_fraction: the guard acts when the
+    force predicted guard_horizon s ahead passes this fraction of the maximum (the rest is
+    margin for the position loop's lag). stroke_margin: m, the reference leg lengths stay this
+    far inside the stroke limits.
     """
 
     max_contact_force: float
+    max_reference_force: float
+    impact_force: float
     guard_fraction: float
+    guard_horizon: float
     stroke_margin: float
 
     @property
@@ -103,11 +108,13 @@ class Safety:
 @dataclass(frozen=True)
 class ForceControl:
     """When the force is controlled (ForceLoop, closure_step): engage_distance m, approach_speed
-    m/s, release_distance m."""
+    m/s, release_distance m; the filter gain G stays within [gain_min, gain_max]."""
 
     engage_distance: float
     approach_speed: float
     release_distance: float
+    gain_min: float
+    gain_max: float
 
 
 @dataclass(frozen=True)
@@ -132,6 +139,8 @@ class ControlSettings:
     time_step: float
     dynamics_update_steps: int
     reference_time_step: float
+    contact_substep_phase: float
+    max_substeps: int
 
 
 # --- eq. 7: PID on leg length -------------------------------------------------------------------
@@ -213,9 +222,9 @@ def rate_filter_step(rate: float | np.ndarray, force: float | np.ndarray, force_
 
 # --- when the jaw is closed -----------------------------------------------------------------------
 
-def closure_step(closed: bool, gap: float, extreme: float, engage_distance: float,
-                 hysteresis: float) -> tuple[bool, float]:
-    """One step of the closing detector: is the reference "closed" onto the surface?
+def closure_step(closed, gap, extreme, engage_distance: float, hysteresis: float):
+    """One step of the closing detector: is the reference "closed" onto the surface? (B,) runs
+    at once, or one as floats.
 
     gap: how far the reference is from the surface along its normal (m; <= 0 at or past it).
     extreme: the detector's memory (m; math.inf at the start): while closed, the closest
@@ -226,113 +235,182 @@ def closure_step(closed: bool, gap: float, extreme: float, engage_distance: floa
     it went past it, so a reference held past the surface stays closed). Returns the new
     (closed, extreme). The hysteresis keeps noise on a recorded pose from toggling it.
     """
-    if closed:
-        if gap < extreme:
-            extreme = gap
-        if gap > max(extreme, 0.0) + hysteresis:
-            return False, gap
-        return True, extreme
-    if gap > extreme:
-        extreme = gap
-    if gap <= engage_distance and gap < extreme - hysteresis:
-        return True, gap
-    return False, extreme
+    ext_closed = np.minimum(extreme, gap)
+    opens = gap > np.maximum(ext_closed, 0.0) + hysteresis
+    ext_open = np.maximum(extreme, gap)
+    closes = (gap <= engage_distance) & (gap < ext_open - hysteresis)
+    new_closed = np.where(closed, ~opens, closes)
+    new_extreme = np.where(closed, np.where(opens, gap, ext_closed), np.where(closes, gap, ext_open))
+    return new_closed, new_extreme
 
 
 # --- the safety layer -----------------------------------------------------------------------------
 
-#: Below this penetration (m) the force guard's stiffness estimate is not trusted.
-GUARD_MIN_PENETRATION = 2e-4
+def predicted_force(force: np.ndarray, rate: np.ndarray, horizon: float) -> np.ndarray:
+    """(B,) the contact force (N) expected `horizon` s ahead from the force F and its rate dF/dt (B,)
+    N/s (rising only: a falling force is predicted to stay where it is)."""
+    return force + horizon * np.maximum(rate, 0.0)
 
 
-def force_guard_depth(force: float, penetration: float, guard_force: float, min_penetration: float) -> float:
-    """How deep (m, along the surface normal, from where contact began) the modified reference
-    may go so the force stays at or below `guard_force`: the surface stiffness is estimated as
-    the secant F / penetration. Infinite while the penetration is below `min_penetration` (m),
-    where the estimate is not yet reliable and the force is small anyway."""
-    if penetration > min_penetration and force > 0:
-        return guard_force * penetration / force
-    return math.inf
+def guard_retreat(zeta: np.ndarray, force: np.ndarray, predicted: np.ndarray, zeta_free: np.ndarray,
+                  guard_force: float) -> np.ndarray:
+    """(B,) how deep (m, along the normal) the modified reference may be so the force falls back to
+    `guard_force` (N) when the predicted force passes it: the contact point's depth zeta less the
+    excess over the surface's secant stiffness F / (zeta - zeta_free), zeta_free the last height seen
+    out of contact. That secant underestimates the stiffness (the surface lies beyond zeta_free), so
+    the retreat is at least what is needed."""
+    depth = np.maximum(zeta - zeta_free, 1e-9)
+    stiffness = np.maximum(force, 1e-9) / depth
+    return zeta - np.maximum(predicted - guard_force, 0.0) / stiffness
+
+
+#: Below this many runs the fuzzy block is evaluated one run at a time on floats (fuzzy.evaluate),
+#: above it in one numpy call (fuzzy.evaluate_batch): the same inference either way (both equal
+#: scikit-fuzzy's to 1e-9, tests/replay/test_fuzzy.py); numpy's per-call cost decides.
+FUZZY_BATCH_FROM = 16
+
+
+def fuzzy_block(system: FuzzySystem, where: np.ndarray, error: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    """(B,) the fuzzy block's crisp output for the normalised (error, rate) of the runs `where`
+    is True (0 elsewhere)."""
+    if where.size < FUZZY_BATCH_FROM:
+        return np.array([evaluate(system, e, r) if w else 0.0 for w, e, r in
+                         zip(where.tolist(), error.tolist(), rate.tolist())])
+    return np.where(where, evaluate_batch(system, np.where(where, error, 0.0), np.where(where, rate, 0.0)), 0.0)
 
 
 class ForceLoop:
-    """The force side of the controller for one run, one sample per step, in plain floats.
+    """The force side of the controller for B runs at once, one control step per `step` (arrays (B,);
+    floats are taken as B = 1).
 
-    Each `step` takes the sensed normal force F (N), the contact point's height along the
-    surface normal zeta = side * z (m), the reference force and the reference height and
-    rate along the normal, and returns the filter offset d (m, into the surface), its rate
-    d' (m/s) and whether the safety layer held the reference this step. Pure impedance
-    (fuzzy=False) keeps G = 0. The state (rate of force, G, filter, guard) lives here.
+    Each `step` takes the sensed normal force F (N), the contact point's height along the surface
+    normal zeta = side * z (m), the reference force and the reference height and rate along the
+    normal at the end of the step, and returns the filter offset d (m, into the surface), its rate
+    d' (m/s) and whether the safety guard held the reference this step. State: rate of force, G,
+    the filter, the closing detector, the guard.
 
-    Closed phases (module docstring): `closure_step` on the reference's distance from the
-    surface `zeta_surface` (= side * z_e). Closed (and F_ref > 0): the filter input is
-    G F_ref - F; in contact the fuzzy block drives G, out of contact G grows at
-    K v_approach / F_ref (the guarded approach). Open: the filter input is -F and G is held
-    for the next closing. `engaged` says whether the last step controlled the force.
+    Closed phases (module docstring): `closure_step` on the reference's distance from the surface
+    `zeta_surface` (= side * z_e). Open: the filter yields to any force (input -F, d relative to
+    the moving reference: the platform follows it) and G is held. Closed with force control
+    (fuzzy, F_ref > 0): the filter's output is relative to an anchor a instead of the reference,
+    x = a + e, M e'' + B e' + K e = G F_ref - F; a is the reference followed towards the surface,
+    never past it, never back and never faster than `approach_limit` (m/s, per run: how fast the
+    surface may be met, replay.simulate.approach_limit). So the reference's motion past the surface does not move the
+    force (Fig. 14's sinusoid), a reference that asks more or less than F_ref by itself changes
+    nothing, and a reference that closes onto the surface still brings the platform there at its
+    own pace; out of contact G grows
+    at K v_approach / F_ref (the guarded approach: x moves onto the surface at about v_approach),
+    in contact the fuzzy block drives it. G stays within [gain_min, gain_max]. Pure impedance
+    (fuzzy=False) keeps G = 0 and the filter relative to the reference (Fig. 12).
+
+    The guard: once the force predicted `guard_horizon` ahead (predicted_force) passes the guard
+    force, the modified reference retreats to where the force falls back to it (guard_retreat), may
+    not move deeper, and G may not grow.
     """
 
-    def __init__(self, settings: ControlSettings, fuzzy: bool, dt: float, zeta_surface: float = math.inf):
+    def __init__(self, settings: ControlSettings, fuzzy, dt: float, zeta_surface=math.inf, runs: int | None = None,
+                 approach_limit=math.inf):
+        fuzzy = np.asarray(fuzzy, dtype=bool)
+        zeta_surface = np.asarray(zeta_surface, dtype=float)
+        B = runs if runs is not None else max(fuzzy.size, zeta_surface.size)
         self.system = settings.fuzzy
-        self.fuzzy = fuzzy
+        self.fuzzy = np.broadcast_to(fuzzy, (B,)).copy()
         self.dt = dt
-        self.zeta_surface = zeta_surface
+        self.zeta_surface = np.broadcast_to(zeta_surface, (B,)).copy()
         fc = settings.force_control
         self.engage_distance = fc.engage_distance
-        self.approach_rate = settings.impedance.stiffness * fc.approach_speed  # x 1/F_ref: dG/dt, 1/s
+        # how fast the modified reference may meet the surface (approach_speed, m/s)
+        self.approach_limit = np.broadcast_to(np.asarray(approach_limit, dtype=float), (B,)).copy()
+        speed = np.minimum(fc.approach_speed, self.approach_limit)
+        self.approach_rate = settings.impedance.stiffness * speed  # x 1/F_ref: dG/dt, 1/s
+        self.gain_min, self.gain_max = fc.gain_min, fc.gain_max
         self.hysteresis = fc.release_distance
+        self.stiffness = settings.impedance.stiffness
         Phi, Gam = impedance_discretisation(settings.impedance, dt)
-        self.phi = Phi.tolist()
-        self.gam = Gam.tolist()
+        self.phi, self.gam = Phi, Gam
         self.time_constant = settings.rate_time_constant
         self.threshold = settings.contact_threshold
         self.guard = settings.safety.guard_force
-        self.rate = 0.0
-        self.force_prev = 0.0
-        self.gain = 0.0
-        self.delta = 0.0
-        self.ddelta = 0.0
-        self.touched = False
-        self.zeta_touch = 0.0
-        self.depth_cap = math.inf
-        self.closed = False  # the closing detector's state (closure_step)
-        self.gap_extreme = math.inf
-        self.engaged = False  # the last step controlled the force (closed, F_ref > 0)
+        self.horizon = settings.safety.guard_horizon
+        z = np.zeros(B)
+        self.rate, self.force_prev, self.gain, self.delta, self.ddelta = z.copy(), z.copy(), z.copy(), z.copy(), z.copy()
+        self.e, self.de = z.copy(), z.copy()  # the filter's state, relative to its base
+        self.anchor, self.danchor = z.copy(), z.copy()
+        self.anchored = np.zeros(B, dtype=bool)
+        self.zeta_ref_prev = self.dzeta_ref_prev = self.base = self.dbase = None
+        self.zeta_free = np.full(B, -math.inf)  # the last contact-point height seen out of contact
+        self.touched = np.zeros(B, dtype=bool)
+        self.closed = np.zeros(B, dtype=bool)  # the closing detector's state (closure_step)
+        self.gap_extreme = np.full(B, math.inf)
+        self.engaged = np.zeros(B, dtype=bool)  # the last step controlled the force (closed, F_ref > 0)
 
-    def step(self, force: float, zeta: float, force_ref: float, zeta_ref: float,
-             dzeta_ref: float) -> tuple[float, float, bool]:
+    def step(self, force, zeta, force_ref, zeta_ref, dzeta_ref):
         dt = self.dt
+        shape = self.gain.shape
+        force, zeta, force_ref, zeta_ref, dzeta_ref = (v if isinstance(v, np.ndarray) and v.shape == shape
+                                                       else np.broadcast_to(np.asarray(v, dtype=float), shape)
+                                                       for v in (force, zeta, force_ref, zeta_ref, dzeta_ref))
+        if self.zeta_ref_prev is None:
+            self.zeta_ref_prev, self.dzeta_ref_prev = zeta_ref.copy(), dzeta_ref.copy()
+            self.base, self.dbase = zeta_ref.copy(), dzeta_ref.copy()
         self.rate = rate_filter_step(self.rate, force, self.force_prev, dt, self.time_constant)
         self.force_prev = force
         contact = force > self.threshold
-        if contact and not self.touched:
-            self.touched = True
-            self.zeta_touch = zeta  # where the surface was found (conservative by < one step)
+        self.zeta_free = np.where(contact, self.zeta_free, zeta)
+        self.touched |= contact
         gain_before = self.gain
         self.closed, self.gap_extreme = closure_step(self.closed, self.zeta_surface - zeta_ref, self.gap_extreme,
-                                                     self.engage_distance, self.hysteresis)
-        closed = self.engaged = self.closed and force_ref > 0
-        if self.fuzzy and closed:
-            if contact:
-                self.gain += dt * gain_rate(self.system, force_ref, force_ref - force, self.rate)
-            else:
-                self.gain += dt * self.approach_rate / force_ref
-        f_in = filter_input(self.gain, force_ref, force) if closed else -force
+                                                      self.engage_distance, self.hysteresis)
+        closed = self.engaged = self.closed & (force_ref > 0)
+        control = self.fuzzy & closed
+        safe_ref = np.where(force_ref > 0, force_ref, 1.0)
+        gain = self.gain
+        if control.any():
+            pushing = control & contact
+            rate_g = np.where(pushing, 0.0, self.approach_rate / safe_ref)
+            if pushing.any():
+                e = (force_ref - force) / (self.system.error.scale * safe_ref)
+                r = self.rate / (self.system.rate.scale * safe_ref)
+                rate_g = np.where(pushing, self.system.gain.scale * fuzzy_block(self.system, pushing, e, r), rate_g)
+            gain = np.where(control, np.clip(gain + dt * rate_g, self.gain_min, self.gain_max), gain)
+        f_in = np.where(closed, filter_input(gain, force_ref, force), -force)
+        # The filter's output e is relative to a base: the reference while open or pure impedance
+        # (e = d), the anchor while the force is controlled. Re-based where the mode changes, so
+        # the modified reference is continuous.
+        zr_prev, dzr_prev = self.zeta_ref_prev, self.dzeta_ref_prev
+        anchor = np.where(control & ~self.anchored, np.minimum(zr_prev, self.zeta_surface), self.anchor)
+        base = np.where(control, anchor, zr_prev)
+        dbase = np.where(control, self.danchor, dzr_prev)
+        e = self.e + self.base - base
+        de = self.de + self.dbase - dbase
         (p00, p01), (p10, p11) = self.phi
         g0, g1 = self.gam
-        d, dd = self.delta, self.ddelta
-        d, dd = p00 * d + p01 * dd + g0 * f_in, p10 * d + p11 * dd + g1 * f_in
-        held = False
-        if self.touched:
-            depth = force_guard_depth(force, zeta - self.zeta_touch, self.guard, GUARD_MIN_PENETRATION)
-            if depth < math.inf:
-                self.depth_cap = depth
-            d_max = self.zeta_touch + self.depth_cap - zeta_ref
-            if d > d_max:
-                held = True
-                d = d_max
-                dd = min(dd, -dzeta_ref)
-                self.gain = min(self.gain, gain_before)  # anti-windup: G may not grow while held
+        e, de = p00 * e + p01 * de + g0 * f_in, p10 * e + p11 * de + g1 * f_in
+        # The anchor follows the reference towards the surface, never past it, never back, never
+        # faster than the approach limit.
+        reach = np.minimum(self.zeta_surface, anchor + self.approach_limit * dt)
+        following = control & (zeta_ref > anchor) & (zeta_ref < reach)
+        anchor = np.where(control, np.maximum(anchor, np.minimum(zeta_ref, reach)), anchor)
+        paced = control & (zeta_ref >= reach) & (reach < self.zeta_surface)
+        danchor = np.where(following, dzeta_ref, np.where(paced, self.approach_limit, 0.0))
+        base = np.where(control, anchor, zeta_ref)
+        dbase = np.where(control, danchor, dzeta_ref)
+        d, dd = base + e - zeta_ref, dbase + de - dzeta_ref
+        # The guard.
+        predicted = predicted_force(force, self.rate, self.horizon)
+        held = self.touched & contact & (predicted > self.guard)
+        if held.any():
+            d_max = guard_retreat(zeta, force, predicted, self.zeta_free, self.guard) - zeta_ref
+            held &= d > d_max
+            d = np.where(held, np.minimum(d, d_max), d)
+            dd = np.where(held, np.minimum(dd, -dzeta_ref), dd)
+            gain = np.where(held, np.minimum(gain, gain_before), gain)
+        self.gain = gain
         self.delta, self.ddelta = d, dd
+        self.e, self.de = d + zeta_ref - base, dd + dzeta_ref - dbase
+        self.anchor, self.danchor, self.anchored = anchor, danchor, control
+        self.base, self.dbase = base, dbase
+        self.zeta_ref_prev, self.dzeta_ref_prev = zeta_ref, dzeta_ref
         return d, dd, held
 
 
@@ -390,27 +468,37 @@ def load_control(path: str | Path | None = None) -> ControlSettings:
                          rules=tuple(rules))
 
     fc = doc.section("force_control")
+    gain_min = fc.number("gain_min", low=0.0)
     force_control = ForceControl(engage_distance=fc.number("engage_distance_m", low=0.0),
                                  approach_speed=fc.number("approach_speed_m_s", low=0.0),
-                                 release_distance=fc.number("release_distance_m", low=0.0))
+                                 release_distance=fc.number("release_distance_m", low=0.0),
+                                 gain_min=gain_min, gain_max=fc.number("gain_max", low=gain_min, low_open=True))
 
     sensor = doc.section("force_sensor")
     tau = sensor.number("rate_time_constant_s", low=0.0)
     threshold = sensor.number("contact_threshold_n", low=0.0)
 
     saf = doc.section("safety")
-    safety = Safety(max_contact_force=saf.number("max_contact_force_n", low=0.0, low_open=True),
-                    guard_fraction=saf.number("guard_fraction", low=0.0, high=1.0, low_open=True),
+    max_force = saf.number("max_contact_force_n", low=0.0, low_open=True)
+    guard_fraction = saf.number("guard_fraction", low=0.0, high=1.0, low_open=True)
+    safety = Safety(max_contact_force=max_force, guard_fraction=guard_fraction,
+                    max_reference_force=saf.number("max_reference_force_n", low=0.0, high=guard_fraction * max_force,
+                                                   low_open=True, high_open=True),
+                    impact_force=saf.number("impact_force_n", low=0.0, low_open=True),
+                    guard_horizon=saf.number("guard_horizon_s", low=0.0),
                     stroke_margin=saf.number("stroke_margin_m", low=0.0))
 
     sim = doc.section("simulation")
     dt = sim.number("time_step_s", low=0.0, high=0.05, low_open=True)
     every = sim.integer("dynamics_update_steps", low=1)
     dt_ref = sim.number("reference_time_step_s", low=0.0, high=dt, low_open=True)
+    phase = sim.number("contact_substep_phase_rad", low=0.0, high=1.0, low_open=True)
+    max_sub = sim.integer("max_substeps", low=1)
     doc.finish()
     if not math.isfinite(tau):
         raise sensor.fail("rate_time_constant_s", "must be finite")
     return ControlSettings(source=str(path), pid=pid, impedance=imp, fuzzy=system, force_control=force_control,
                            rate_time_constant=tau,
                            contact_threshold=threshold, safety=safety, time_step=dt,
-                           dynamics_update_steps=every, reference_time_step=dt_ref)
+                           dynamics_update_steps=every, reference_time_step=dt_ref,
+                           contact_substep_phase=phase, max_substeps=max_sub)

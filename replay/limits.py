@@ -34,10 +34,10 @@ def check_finite_poses(p: np.ndarray, R: np.ndarray, source: str = "pose") -> No
 def joint_angles(robot: Robot, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, 6) base U-joint and (N, 6) platform S-joint cone angles, rad."""
     _, u = inverse_kinematics(robot, p, R)
-    return _joint_angles(robot, R, u)
+    return joint_angles_of_legs(robot, R, u)
 
 
-def _joint_angles(robot: Robot, R: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def joint_angles_of_legs(robot: Robot, R: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """joint_angles from the unit leg vectors u (N, 6, 3) of inverse kinematics."""
     cos_base = np.einsum("nki,ki->nk", u, robot.base_neutral_axes)
     u_platform = np.einsum("nji,nkj->nki", np.reshape(R, (-1, 3, 3)), u)  # R^T u: leg in {T}
@@ -122,7 +122,7 @@ def check_limits(robot: Robot, p: np.ndarray, R: np.ndarray, source: str = "pose
     """
     check_finite_poses(p, R, source)
     lengths, u = inverse_kinematics(robot, p, R)
-    base, platform = _joint_angles(robot, R, u)
+    base, platform = joint_angles_of_legs(robot, R, u)
     margins = np.stack([lengths - robot.stroke_min, robot.stroke_max - lengths,
                         robot.base_joint_max_angle - base, robot.platform_joint_max_angle - platform], axis=-1)
     return LimitCheck(lengths=lengths, base_angles=base, platform_angles=platform, margins=margins)

@@ -39,7 +39,7 @@ class Robot:
     a piston (slides in the cylinder, turns with it; COM piston_com from the S-joint
     towards the base). Their inertias about their COM are (perpendicular, axial) pairs.
 
-    Limits: stroke_min, stroke_max (m, U-to-S distance); base_joint_max_angle,
+    Limits: stroke_min, stroke_max (m, U-to-S distance); leg_max_speed (m/s); base_joint_max_angle,
     platform_joint_max_angle (rad, cone half-angles about the neutral axes).
     gravity (3,) m/s^2 in {B}. characteristic_length (m) scales the rotational
     Jacobian columns for conditioning; max_condition_number flags near-singular poses.
@@ -72,6 +72,7 @@ class Robot:
     piston_inertia: tuple[float, float]
     stroke_min: float
     stroke_max: float
+    leg_max_speed: float
     base_joint_max_angle: float
     platform_joint_max_angle: float
     gravity: np.ndarray
@@ -168,6 +169,7 @@ def load_robot(path: str | Path | None = None) -> Robot:
 
     stroke_min = leg.number("stroke_min_m", low=0.0, low_open=True)
     stroke_max = leg.number("stroke_max_m", low=stroke_min, low_open=True)
+    leg_max_speed = leg.number("max_speed_m_s", low=0.0, low_open=True)
     base_max = base.number("joint_max_angle_deg", low=0.0, high=90.0, low_open=True)
     platform_max = platform.number("joint_max_angle_deg", low=0.0, high=90.0, low_open=True)
     gravity = np.array(doc.section("environment").numbers("gravity_m_s2", 3))
@@ -212,7 +214,7 @@ def load_robot(path: str | Path | None = None) -> Robot:
         platform_mass=platform_mass, platform_com=platform_com, platform_inertia=platform_inertia,
         cylinder_mass=cyl_mass, cylinder_length=cyl_length, cylinder_com=cyl_com, cylinder_inertia=cyl_inertia,
         piston_mass=pis_mass, piston_length=pis_length, piston_com=pis_com, piston_inertia=pis_inertia,
-        stroke_min=stroke_min, stroke_max=stroke_max,
+        stroke_min=stroke_min, stroke_max=stroke_max, leg_max_speed=leg_max_speed,
         base_joint_max_angle=math.radians(base_max), platform_joint_max_angle=math.radians(platform_max),
         gravity=gravity, characteristic_length=char_length, max_condition_number=max_cond,
         jaw_workspace_min=_workspace_si(ws_min), jaw_workspace_max=_workspace_si(ws_max),

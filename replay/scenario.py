@@ -15,6 +15,8 @@ reference and "final" the mean force over the last `final_window_s` of the run:
 - overshoot_pct: (max F - final) / final * 100, after first contact (0 if none);
 - settling_time_s: from first contact until F stays within +-2 % of final, for at least the
   final window before the end (None if it never does);
+- overshoot_vs_reference_pct, settling_time_vs_reference_s: the same against F_ref (a run that
+  settles short of its reference has no settling time against it);
 - rms_error_n: RMS of F_ref - F from `transient_s` after the start to the end;
 - peak_force_n: max F.
 A replayed chewing trajectory leaves the surface every time the jaw opens, so those describe
@@ -268,15 +270,27 @@ def force_metrics(time: np.ndarray, force: np.ndarray, force_ref: np.ndarray, tr
     after = time >= transient
     if np.any(after):
         out["rms_error_n"] = float(np.sqrt(np.mean((force_ref[after] - force[after]) ** 2)))
-    if i0 is not None and final > 0:
-        out["overshoot_pct"] = max(0.0, float((np.max(force[i0:]) - final) / final * 100.0))
-        outside = np.flatnonzero(np.abs(force[i0:] - final) > band * abs(final))
-        settled = i0 if outside.size == 0 else i0 + outside[-1] + 1
-        # Settled only if it then stays in the band for at least the final window (a record
-        # that ends while an oscillation happens to be inside the band has not settled).
-        if settled < len(time) and end - time[settled] >= final_window:
-            out["settling_time_s"] = float(time[settled] - time[i0])
+    out["overshoot_vs_reference_pct"] = 0.0
+    out["settling_time_vs_reference_s"] = None
+    if i0 is not None:
+        for suffix, target in (("", final), ("_vs_reference", out["reference_force_n"])):
+            if target <= 0:
+                continue
+            out[f"overshoot{suffix}_pct"] = max(0.0, float((np.max(force[i0:]) - target) / target * 100.0))
+            out[f"settling_time{suffix}_s"] = settling_time(time, force, i0, target, band, final_window)
     return out
+
+
+def settling_time(time: np.ndarray, force: np.ndarray, i0: int, target: float, band: float,
+                  final_window: float) -> float | None:
+    """s from sample i0 (first contact) until the force (N,) stays within +-band of `target` (N),
+    or None if it does not stay there for at least the final window before the end (a record
+    that ends while an oscillation happens to be inside the band has not settled)."""
+    outside = np.flatnonzero(np.abs(force[i0:] - target) > band * abs(target))
+    settled = i0 if outside.size == 0 else i0 + outside[-1] + 1
+    if settled < len(time) and time[-1] - time[settled] >= final_window:
+        return float(time[settled] - time[i0])
+    return None
 
 
 def contact_metrics(time: np.ndarray, force: np.ndarray, force_ref: np.ndarray, closed: np.ndarray,
@@ -341,7 +355,7 @@ def short_closings(gap: np.ndarray, closed: np.ndarray, opening: float) -> np.nd
 
 
 def finite_or_none(value):
-    """JSON-safe number: NaN/inf become None."""
-    if value is None or isinstance(value, bool):
+    """JSON-safe value: NaN/inf become None; anything but a number is kept."""
+    if value is None or isinstance(value, bool) or not isinstance(value, (int, float)):
         return value
     return value if math.isfinite(value) else None

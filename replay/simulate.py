@@ -1,46 +1,32 @@
 """The closed loop (paper Figs. 3-5): robot dynamics, PID on the legs, impedance filter,
-fuzzy-tuned gain, contact with the environment, safety layer.
+fuzzy-tuned gain, contact with the environment, safety layer; B runs at once.
 
-Plant: the task-space equations of replay.dynamics, M(X) t' + c(X, t) = J^T f + w, with f
-the PID leg forces (eq. 7) and w the contact wrench (eq. 9) on the platform.
+Each control step (time_step_s, 500 Hz): the actual legs and the contact force from the
+actual pose (eq. 9, replay.contact); the state checked against the robot's limits (strokes,
+joint angles, leg speeds: a run that leaves them is stopped, its legs held where they are, and
+says so); the force side of the controller (replay.control.ForceLoop, with its guard); the
+modified reference legs (the filter only shifts the reference along the normal, so they are
+one small product with precomputed terms, reference_leg_terms), clamped stroke_margin inside
+the strokes; then the plant (replay.plant) over the step.
 
-Time step. The PID is stiff on this light platform: the derivative term alone puts an
-eigenvalue of M^-1 J^T D J near -1100 1/s on the z axis (more on the rotations), so an
-explicit step goes unstable near 1 ms (DESIGN.md). The step here is *linearly implicit*
-in the P and D terms, the stiff part, and explicit in the rest (gravity, Coriolis, contact,
-the integral term): with A = M^-1 J^T,
+Stiff contact: while any run of the batch is in or near contact, the plant takes sub-steps
+within the control step, as many as make each one at most contact_substep_phase_rad of the
+contact's natural frequency sqrt(k_e / m) (m the platform's effective mass along the normal,
+plant.normal_mass); a surface that would need more than max_substeps is refused (InputError).
+The controller still samples once per control step. The product's integrator is the semi-
+implicit step (plant.semi_implicit_step); integrator="rk4" runs the same loop with explicit RK4
+at a fine plant step as the reference it is tested against. M, c and the implicit matrix are
+refreshed every dynamics_update_steps control steps (they change slowly with the pose).
 
-    (I + dt A (D + dt P) J) dV = dt (M^-1 (J^T f + w - c) - dt P A J V),   V += dV,
-
-then p += dt v, R = exp(dt w) R (semi-implicit Euler). It is stable for any dt the rest
-of the loop allows and first-order accurate. The PID is evaluated at the end of the step
-against the reference for the end of the step (no one-step lag). M and c are the robot
-model's own (replay.dynamics); they change slowly with the pose, so they (and the implicit
-matrix W) are refreshed every `dynamics_update_steps` steps; J, the PID forces and the
-contact are evaluated every step. The step, 2 ms, is the largest whose force trace stays
-within 1 % of the reference force of explicit RK4 at 0.25 ms on the 10 N and the 5 N
-scenarios; the measurements behind that choice are in data/control.toml ([simulation]) and
-the test in tests/replay/test_simulate.py. Explicit stepping diverges at 2 ms, RK4 at 3 ms.
-
-Two implementations of that step. The default steps each run on Python floats
-(replay.loop.run_one: ~400 multiply-adds a step, M + dt (D + dt P) J^T J and c refreshed with
-replay.dynamics' one-state functions), because with one run the cost of numpy is its ~50
-calls on 6-element arrays per step, not arithmetic. `batched=True` runs `_run` below, the
-same step vectorised over B runs in numpy (one call per operation for all runs); it is
-kept as the independent check of the float path (the test compares them) and carries the
-"rk4" and "explicit" integrators. Runs given together (variants of one scenario) share the
+The time step, 2 ms, is the largest whose force trace stays within 1 % of the reference force
+of explicit RK4 at 0.25 ms on the 10 N and the 5 N scenarios (data/control.toml [simulation],
+tests/replay/test_simulate.py). Runs given together (variants of one scenario, a sweep) share the
 robot, the controller, the time step and the duration.
-
-Safety layer (results say when it acted):
-- contact force: from first contact the surface height is known and its stiffness is
-  estimated as the secant F / penetration; the modified reference may not go deeper than
-  where that estimate reaches guard_fraction * max_contact_force (controller.force_guard_depth),
-  and the gain G may not grow while it is held there (anti-windup);
-- strokes: reference leg lengths are clamped stroke_margin inside the stroke limits.
 """
 
 from __future__ import annotations
 
+import math
 import time as _time
 from dataclasses import dataclass, field
 
@@ -49,10 +35,12 @@ import numpy as np
 from jawcore.errors import InputError
 
 from .control import ControlSettings, ForceLoop, pid_forces
-from .dynamics import bias_forces, inverse_dynamics, mass_matrix
-from .kinematics import matrix_to_pose, pose_rates_to_twist, pose_to_matrix, skew
-from .limits import require_within_limits
-from .loop import MAX_SPEED, SimulationDiverged, reference_leg_terms, rotation_step, run_one
+from .dynamics import bias_forces, inverse_dynamics
+from .kinematics import matrix_to_pose, pose_rates_to_twist, pose_to_matrix
+from .limits import joint_angles_of_legs, require_within_limits
+from .contact import contact_offset, contact_wrench
+from .plant import (MAX_SPEED, SimulationDiverged, check_speed, implicit_matrix, leg_state, normal_mass, rk4_step,
+                    semi_implicit_step)
 from .robot import Robot
 from .scenario import Scenario, contact_metrics, force_metrics, short_closings
 
@@ -101,6 +89,7 @@ class RunResult:
     force_limited_steps: np.ndarray  # (S,) bool: the force guard held the reference at this step
     stroke_limited_steps: np.ndarray  # (S,) bool: a reference stroke was clamped
     engaged: np.ndarray  # (S,) bool: the reference was closed onto the surface, the force controlled
+    stopped_steps: np.ndarray  # (S,) bool: the robot was stopped (a limit was left), its legs held
     metrics: dict = field(default_factory=dict)
 
 
@@ -160,11 +149,12 @@ def trajectory_reference(robot: Robot, time_s: np.ndarray, pose: np.ndarray, dt:
 
 @dataclass
 class _Batch:
-    """Per-run constants of a batch, arrays over runs (B,)."""
+    """The runs' own constants, arrays over runs (B,); duck-types replay.contact.Surface (side,
+    z, stiffness, point) for the contact functions."""
 
     fuzzy: np.ndarray
     side: np.ndarray
-    surface_z: np.ndarray
+    z: np.ndarray
     stiffness: np.ndarray
     point: np.ndarray  # (B, 3)
     force_ref: np.ndarray  # (B, S)
@@ -177,7 +167,7 @@ def _batch(scenarios: list[Scenario], time: np.ndarray) -> _Batch:
     return _Batch(
         fuzzy=np.array([s.control == "fuzzy" for s in scenarios]),
         side=np.array([float(s.surface.side) for s in scenarios]),
-        surface_z=np.array([s.surface.z for s in scenarios]),
+        z=np.array([s.surface.z for s in scenarios]),
         stiffness=np.array([s.surface.stiffness for s in scenarios]),
         point=np.array([s.surface.point for s in scenarios], dtype=float),
         force_ref=np.stack([s.force_reference(time) for s in scenarios]),
@@ -185,31 +175,226 @@ def _batch(scenarios: list[Scenario], time: np.ndarray) -> _Batch:
 
 
 def _check(settings: ControlSettings, scenarios: list[Scenario]) -> None:
-    guard = settings.safety.guard_force
+    cap = settings.safety.max_reference_force
     for s in scenarios:
-        if s.force_ref >= guard:
-            raise InputError(f"{s.source}: force.reference_n {s.force_ref:g} N is not below the safety layer's "
-                             f"guard ({settings.safety.guard_fraction:g} x {settings.safety.max_contact_force:g} N "
-                             f"in {settings.source})")
-    if settings.pid.p <= 0:
-        raise InputError(f"{settings.source}: pid.p_n_per_m must be positive")
+        if s.force_ref > cap:
+            raise InputError(f"{s.source}: force.reference_n {s.force_ref:g} N is above the largest reference "
+                             f"force the safety settings allow ({cap:g} N, safety.max_reference_force_n in "
+                             f"{settings.source})")
 
 
-# --- the loop -----------------------------------------------------------------------------------
+def contact_substeps(robot: Robot, settings: ControlSettings, batch: _Batch, p: np.ndarray, R: np.ndarray,
+                     dt: float, sources: list[str]) -> np.ndarray:
+    """(B,) plant sub-steps per control step for each run's surface (module docstring); InputError
+    for a surface too stiff to simulate faithfully."""
+    omega = np.sqrt(batch.stiffness / normal_mass(robot, batch, p, R))
+    n = np.maximum(1, np.ceil(dt * omega / settings.contact_substep_phase - 1e-9)).astype(int)
+    worst = int(np.argmax(n))
+    if n[worst] > settings.max_substeps:
+        raise InputError(f"{sources[worst]}: contact.stiffness_n_per_m {batch.stiffness[worst]:g} N/m is too stiff to "
+                         f"simulate faithfully: it would need {n[worst]} sub-steps per {dt * 1e3:g} ms step (at most "
+                         f"simulation.max_substeps = {settings.max_substeps} in {settings.source})")
+    return n
+
+
+def approach_limit(robot: Robot, settings: ControlSettings, batch: _Batch, p: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(B,) m/s: how fast each run's modified reference may meet its surface so the impact adds at
+    most safety.impact_force_n: v (sqrt(k_e m) + k_e h) = F_impact, m the platform's effective mass
+    along the normal (plant.normal_mass), h the guard's horizon (data/control.toml [safety])."""
+    k = batch.stiffness
+    m = normal_mass(robot, batch, p, R)
+    return settings.safety.impact_force / (np.sqrt(k * m) + k * settings.safety.guard_horizon)
+
+
+def reference_leg_terms(robot: Robot, ref_pose: np.ndarray, ref_twist: np.ndarray) -> np.ndarray:
+    """(S, 5, 6) the terms the modified reference legs are made of, for a reference (S, 6) pose
+    and twist: the filter only shifts the reference along z by s d, so with v0 the leg vectors
+    and pv0 the platform points' velocities of the unmodified reference,
+    |v|^2 = |v0|^2 + 2 s d v0_z + d^2 and v.pv = v0.pv0 + s d pv0_z + s d' v0_z + d d'.
+    Rows: |v0|^2, v0_z, 1, v0.pv0, pv0_z."""
+    p_ref, R_ref = pose_to_matrix(ref_pose)
+    r_ref = robot.platform_points @ np.swapaxes(R_ref, 1, 2)  # (S, 6, 3)
+    v0 = p_ref[:, None, :] + r_ref - robot.base_points
+    pv0 = ref_twist[:, None, :3] + np.cross(ref_twist[:, None, 3:], r_ref)
+    return np.stack([np.sum(v0 * v0, axis=-1), v0[..., 2], np.ones(v0.shape[:2]), np.sum(v0 * pv0, axis=-1),
+                     pv0[..., 2]], axis=1)
+
+
+def reference_legs(Q: np.ndarray, side: np.ndarray, d: np.ndarray, dd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The modified reference legs (B, 6), lengths m and rates m/s, from reference_leg_terms Q
+    (B, 5, 6) and the filter offset d, d' (B,) along the normal `side` (B,)."""
+    sd, sdd = (side * d)[:, None], (side * dd)[:, None]
+    d_, dd_ = d[:, None], dd[:, None]
+    l_ref = np.sqrt(Q[:, 0] + 2.0 * sd * Q[:, 1] + d_ * d_)
+    return l_ref, (sdd * Q[:, 1] + d_ * dd_ + Q[:, 3] + sd * Q[:, 4]) / l_ref
+
+
+def _limit_violation(robot: Robot, R: np.ndarray, length: np.ndarray, u: np.ndarray, ldot: np.ndarray,
+                     check: np.ndarray) -> dict:
+    """{run: what limit its actual state leaves (a short text)} for the runs `check` (B,) bool:
+    strokes, joint angles, leg speeds."""
+    cos_base = np.einsum("bki,ki->bk", u, robot.base_neutral_axes)
+    u_platform = np.einsum("bji,bkj->bki", R, u)  # R^T u: the legs in {T}
+    cos_platform = np.einsum("bki,ki->bk", u_platform, robot.platform_neutral_axes)
+    bad = ((length < robot.stroke_min) | (length > robot.stroke_max) | (cos_base < math.cos(robot.base_joint_max_angle))
+           | (cos_platform < math.cos(robot.platform_joint_max_angle)) | (np.abs(ldot) > robot.leg_max_speed)).any(axis=1)
+    bad &= check
+    if not bad.any():
+        return {}
+    base, platform = joint_angles_of_legs(robot, R, u)
+    out = {}
+    for b in np.flatnonzero(bad).tolist():
+        why = None
+        if length[b].min() < robot.stroke_min or length[b].max() > robot.stroke_max:
+            leg = int(np.argmax(np.maximum(robot.stroke_min - length[b], length[b] - robot.stroke_max)))
+            why = (f"leg {leg + 1} at {length[b, leg] * 1e3:.2f} mm, outside its stroke "
+                   f"{robot.stroke_min * 1e3:g}-{robot.stroke_max * 1e3:g} mm")
+        elif base[b].max() > robot.base_joint_max_angle:
+            leg = int(np.argmax(base[b]))
+            why = (f"base joint {leg + 1} at {np.degrees(base[b, leg]):.2f} deg, beyond its "
+                   f"{np.degrees(robot.base_joint_max_angle):g} deg")
+        elif platform[b].max() > robot.platform_joint_max_angle:
+            leg = int(np.argmax(platform[b]))
+            why = (f"platform joint {leg + 1} at {np.degrees(platform[b, leg]):.2f} deg, beyond its "
+                   f"{np.degrees(robot.platform_joint_max_angle):g} deg")
+        elif np.abs(ldot[b]).max() > robot.leg_max_speed:
+            leg = int(np.argmax(np.abs(ldot[b])))
+            why = (f"leg {leg + 1} moving at {abs(ldot[b, leg]) * 1e3:.0f} mm/s, beyond its "
+                   f"{robot.leg_max_speed * 1e3:g} mm/s")
+        out[b] = why
+    return out
+
+
+def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: list[Reference], dt: float,
+         update_every: int, substeps: np.ndarray, integrator: str) -> dict:
+    B, S = len(references), len(references[0].time)
+    pid, safety = settings.pid, settings.safety
+    stiff = lambda h: pid.d + h * pid.p  # noqa: E731 - the implicit PID terms for a step h
+    lo, hi = robot.stroke_min + safety.stroke_margin, robot.stroke_max - safety.stroke_margin
+    side = batch.side
+    p, R = pose_to_matrix(np.stack([r.pose[0] for r in references]))
+    loop = ForceLoop(settings, batch.fuzzy, dt, side * batch.z, runs=B,
+                     approach_limit=approach_limit(robot, settings, batch, p, R))
+    implicit = integrator != "explicit"
+
+    ref_pose = np.stack([r.pose for r in references])  # (B, S, 6)
+    ref_twist = np.stack([r.twist for r in references])
+    Q = np.stack([reference_leg_terms(robot, r.pose, r.twist) for r in references], axis=1)  # (S, B, 5, 6)
+    zeta_ref = side[:, None] * ref_pose[:, :, 2]  # (B, S) the reference's height along the normal
+    dzeta_ref = side[:, None] * ref_twist[:, :, 2]
+    l0 = np.sqrt(Q[:, :, 0])  # (S, B, 6) the unmodified reference legs
+    l0_min, l0_max = l0.min(axis=(1, 2)), l0.max(axis=(1, 2))
+
+    # Initial state: at rest on the reference's first pose, the PID integrators holding it.
+    p, R = pose_to_matrix(ref_pose[:, 0])
+    V = np.zeros((B, 6))
+    sigma = inverse_dynamics(robot, p, R, V, V) / pid.i if pid.i > 0 else np.zeros((B, 6))
+    n_contact = int(substeps.max())
+    # Records (each step's arrays are new objects, so the lists keep references).
+    rec = {k: [] for k in ("p", "R", "lengths", "pid", "force", "gain", "offset", "held", "engaged")}
+    stroke_limited = np.zeros((B, S), dtype=bool)
+    stopped = np.zeros(B, dtype=bool)
+    stopped_steps = np.zeros((B, S), dtype=bool)
+    stop_reason: list[str | None] = [None] * B
+    stop_time = [None] * B
+    l_hold = np.zeros((B, 6))
+    l_prev, ldot_prev = np.sqrt(Q[0][:, 0]), Q[0][:, 3] / np.sqrt(Q[0][:, 0])  # the reference legs at t_0
+    d_now = np.zeros(B)
+    K_cache: dict[int, np.ndarray] = {}
+    c = None
+    for n in range(S):
+        length, u, J, ldot = leg_state(robot, p, R, V)
+        # The actual state against the robot's limits: a run that leaves them is stopped.
+        if not stopped.all():
+            for b, w in _limit_violation(robot, R, length, u, ldot, ~stopped).items():
+                stopped[b], stop_reason[b], stop_time[b] = True, w, n * dt
+                l_hold[b] = np.clip(length[b], robot.stroke_min, robot.stroke_max)
+        stopped_steps[:, n] = stopped
+        contact = contact_wrench(batch, p, R)
+        F = contact[0]
+        zc = p[:, 2] + contact_offset(batch, R)[:, 2]
+        rec["p"].append(p)
+        rec["R"].append(R)
+        rec["lengths"].append(length)
+        rec["pid"].append((l_prev, ldot_prev, ldot, sigma))
+        rec["force"].append(F)
+        rec["offset"].append(d_now)
+        if n == S - 1:
+            rec["gain"].append(loop.gain)
+            rec["held"].append(np.zeros(B, dtype=bool))
+            rec["engaged"].append(loop.engaged)
+            break
+
+        # The force side of the controller sets the modified reference for the end of the step.
+        m = n + 1
+        d, dd, held = loop.step(F, side * zc, batch.force_ref[:, n], zeta_ref[:, m], dzeta_ref[:, m])
+        rec["gain"].append(loop.gain)
+        rec["held"].append(held)
+        rec["engaged"].append(loop.engaged)
+        d_now = d
+        l_ref, ldot_ref = reference_legs(Q[m], side, d, dd)
+        # A filter offset d moves each reference leg by at most |d| (|dl/dd| <= 1), so the
+        # precomputed extremes of the unmodified legs tell when the exact check is needed.
+        d_abs = float(np.abs(d).max())
+        if l0_min[m] - d_abs < lo or l0_max[m] + d_abs > hi:
+            clamped = (l_ref < lo) | (l_ref > hi)
+            if clamped.any():
+                l_ref = np.clip(l_ref, lo, hi)
+                ldot_ref = np.where(clamped, 0.0, ldot_ref)
+                stroke_limited[:, m] = clamped.any(axis=1)
+        if stopped.any():  # stopped: the legs held where they were
+            l_ref = np.where(stopped[:, None], l_hold, l_ref)
+            ldot_ref = np.where(stopped[:, None], 0.0, ldot_ref)
+
+        # The plant over the step: sub-steps while any run is in or near contact.
+        if integrator == "rk4":
+            k = substeps[0]
+        else:
+            reach = np.abs(V[:, 2]) * dt * 2.0 + 1e-4
+            k = n_contact if n_contact > 1 and np.any(side * (zc - batch.z) > -reach) else 1
+        h = dt / k
+        if integrator != "rk4" and (n % update_every == 0 or k not in K_cache):
+            if n % update_every == 0:
+                check_speed(V, n * dt, dt, integrator)
+                K_cache.clear()
+                c = bias_forces(robot, p, R, V)
+            K_cache[k] = implicit_matrix(robot, p, R, J, h, stiff(h), implicit)
+        for j in range(k):
+            a0, a1 = j / k, (j + 1) / k
+            end = (l_prev + a1 * (l_ref - l_prev), ldot_prev + a1 * (ldot_ref - ldot_prev))
+            if integrator == "rk4":
+                start = (l_prev + a0 * (l_ref - l_prev), ldot_prev + a0 * (ldot_ref - ldot_prev))
+                p, R, V, sigma = rk4_step(robot, batch, pid, p, R, V, sigma, start, end, h)
+            else:
+                p, R, V, sigma = semi_implicit_step(robot, batch, pid, K_cache[k], c, p, R, V, sigma, end[0], end[1],
+                                                    h, implicit, ((length, u, J, ldot), contact) if j == 0 else None)
+        if integrator == "rk4":
+            check_speed(V, n * dt, h, integrator)
+        l_prev, ldot_prev = l_ref, ldot_ref
+
+    l_at, ldot_ref_at, ldot_at, sigma_at = (np.stack(x, axis=1) for x in zip(*rec["pid"]))
+    lengths = np.stack(rec["lengths"], axis=1)
+    return {"p": np.stack(rec["p"], axis=1), "R": np.stack(rec["R"], axis=1), "lengths": lengths,
+            "forces": pid_forces(pid, l_at - lengths, ldot_ref_at - ldot_at, sigma_at),
+            "force": np.stack(rec["force"], axis=1), "gain": np.stack(rec["gain"], axis=1),
+            "offset": np.stack(rec["offset"], axis=1), "force_limited": np.stack(rec["held"], axis=1),
+            "stroke_limited": stroke_limited, "engaged": np.stack(rec["engaged"], axis=1),
+            "stopped": stopped_steps, "stop_reason": stop_reason, "stop_time": stop_time}
+
 
 def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list[Scenario],
              references: Reference | list[Reference] | None = None, dt: float | None = None,
              dynamics_update_steps: int | None = None, integrator: str = "semi-implicit",
-             batched: bool = False) -> list[RunResult]:
-    """Run B scenarios (same duration and step) in the closed loop.
+             plant_step: float | None = None) -> list[RunResult]:
+    """Run the closed loop for one scenario or several at once (module docstring).
 
-    references: one per scenario (default: each scenario's own motion); dt: the step (default
-    the scenario's, else the controller file's); integrator: "semi-implicit" (the fast
-    step, module docstring) or "rk4" (explicit RK4 with M and c at every stage: the
-    fine-step reference) or "explicit" (the same step without the implicit terms, to show
-    why they are there); batched: the semi-implicit step vectorised over the runs in numpy
-    instead of each run on floats (replay.loop; the same step, kept as its check). Returns
-    one RunResult per scenario; raises SimulationDiverged if the state blows up.
+    references: the reference motion of each scenario (default: each scenario's own motion); dt:
+    the control step (default the scenario's, else the controller file's); integrator:
+    "semi-implicit" (the product's plant step, sub-stepped on stiff contact), "rk4" (explicit RK4
+    at `plant_step`, default the controller file's reference_time_step_s: the fine-step reference)
+    or "explicit" (the semi-implicit step without its implicit terms, to show why they are there).
+    Returns one RunResult per scenario; raises SimulationDiverged if the state blows up, InputError
+    for a scenario the controller or the simulation cannot take.
     """
     if isinstance(scenarios, Scenario):
         scenarios = [scenarios]
@@ -223,262 +408,99 @@ def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list
         references = [references]
     if len({len(r.time) for r in references}) != 1:
         raise ValueError("runs batched together must have the same number of steps")
+    if integrator not in ("semi-implicit", "rk4", "explicit"):
+        raise ValueError(f"unknown integrator {integrator!r}")
     _check(settings, scenarios)
     wall0 = _time.perf_counter()
     time = references[0].time
     batch = _batch(scenarios, time)
-    if integrator == "semi-implicit" and not batched:
-        runs = [run_one(robot, settings, bool(batch.fuzzy[b]), float(batch.side[b]), float(batch.surface_z[b]),
-                        float(batch.stiffness[b]), batch.point[b], batch.force_ref[b], references[b].pose,
-                        references[b].twist, dt, dynamics_update_steps) for b in range(len(references))]
-        rec = {k: np.stack([r[k] for r in runs]) for k in runs[0]}
-    elif integrator == "semi-implicit":
-        rec = _run(robot, settings, batch, references, dt, dynamics_update_steps, rk4=False)
-    elif integrator == "rk4":
-        rec = _run(robot, settings, batch, references, dt, 1, rk4=True)
-    elif integrator == "explicit":
-        rec = _run(robot, settings, batch, references, dt, dynamics_update_steps, rk4=False, explicit=True)
+    p0, R0 = pose_to_matrix(np.stack([r.pose[0] for r in references]))
+    if integrator == "rk4":
+        h = settings.reference_time_step if plant_step is None else plant_step
+        substeps = np.full(len(scenarios), max(1, int(round(dt / h))))
     else:
-        raise ValueError(f"unknown integrator {integrator!r}")
+        substeps = contact_substeps(robot, settings, batch, p0, R0, dt, [s.source for s in scenarios])
+    rec = _run(robot, settings, batch, references, dt, dynamics_update_steps, substeps, integrator)
     wall = _time.perf_counter() - wall0
     pose_mod = np.stack([r.pose for r in references])
     pose_mod[:, :, 2] += batch.side[:, None] * rec["offset"]  # the filter shifts z along the normal
     out = []
     for b, s in enumerate(scenarios):
-        m = force_metrics(time, rec["force"][b], batch.force_ref[b], s.transient, s.final_window)
-        m.update(contact_metrics(time, rec["force"][b], batch.force_ref[b], rec["engaged"][b], s.contact_transient,
+        force, force_ref = rec["force"][b], batch.force_ref[b]
+        m = force_metrics(time, force, force_ref, s.transient, s.final_window)
+        m.update(contact_metrics(time, force, force_ref, rec["engaged"][b], s.contact_transient,
                                  s.contact_band, settings.contact_threshold))
-        gap = batch.side[b] * (batch.surface_z[b] - references[b].pose[:, 2])
+        gap = batch.side[b] * (batch.z[b] - references[b].pose[:, 2])
         short = short_closings(gap, rec["engaged"][b], settings.force_control.release_distance)
         m.update({"engage_distance_m": settings.force_control.engage_distance, "short_closing_count": int(short.size),
                   "short_closing_min_gap_m": float(short.min()) if short.size else None})
         lengths = rec["lengths"][b]
+        held, clamped, stopped = rec["force_limited"][b], rec["stroke_limited"][b], rec["stopped"][b]
         m.update({
             "sim_seconds": float(time[-1]),
             "wall_seconds": wall,
             "time_step_s": dt,
+            "contact_substeps": int(substeps[b]),
             "runs_in_batch": len(scenarios),
-            "force_limited": bool(rec["force_limited"][b].any()),
-            "stroke_limited": bool(rec["stroke_limited"][b].any()),
+            "force_limited": bool(held.any()),
+            "stroke_limited": bool(clamped.any()),
+            "stopped": bool(stopped.any()),
+            "stop_reason": rec["stop_reason"][b],
+            "stopped_at_s": rec["stop_time"][b],
             "max_contact_force_n": settings.safety.max_contact_force,
             "min_leg_length_m": float(lengths.min()),
             "max_leg_length_m": float(lengths.max()),
         })
+        m.update(reached(m, s, held, clamped, settings))
         out.append(RunResult(
             scenario=s.name, time=time, pose=matrix_to_pose(rec["p"][b], rec["R"][b]),
             pose_ref=references[b].pose, pose_mod=pose_mod[b], leg_lengths=lengths,
-            leg_forces=rec["forces"][b], force=rec["force"][b], force_ref=batch.force_ref[b],
+            leg_forces=rec["forces"][b], force=force, force_ref=force_ref,
             gain=rec["gain"][b], offset=rec["offset"][b],
             force_limited=m["force_limited"], stroke_limited=m["stroke_limited"],
-            force_limited_s=float(rec["force_limited"][b].sum() * dt),
-            stroke_limited_s=float(rec["stroke_limited"][b].sum() * dt),
-            force_limited_steps=rec["force_limited"][b], stroke_limited_steps=rec["stroke_limited"][b],
-            engaged=rec["engaged"][b], metrics=m))
+            force_limited_s=float(held.sum() * dt), stroke_limited_s=float(clamped.sum() * dt),
+            force_limited_steps=held, stroke_limited_steps=clamped, engaged=rec["engaged"][b],
+            stopped_steps=stopped, metrics=m))
     return out
 
 
-def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: list[Reference], dt: float,
-         update_every: int, rk4: bool, explicit: bool = False) -> dict:
-    B = len(references)
-    S = len(references[0].time)
-    pid, safety = settings.pid, settings.safety
-    Pg, Ig, Dg = pid.p, pid.i, pid.d
-    a_pts = robot.base_points  # (6, 3)
-    b_pts = robot.platform_points
-    b_skew = skew(b_pts)  # (6, 3, 3): b x w = b_skew @ w
-    lo, hi = robot.stroke_min + safety.stroke_margin, robot.stroke_max - safety.stroke_margin
-    side = batch.side
-    loops = [ForceLoop(settings, bool(batch.fuzzy[b]), dt, batch.side[b] * batch.surface_z[b]) for b in range(B)]
-
-    # The reference legs, precomputed over the run. The filter only shifts the reference
-    # along z by s d, so with v0 the leg vectors and pv0 the platform points' velocities of
-    # the unmodified reference, |v|^2 = |v0|^2 + 2 s d v0_z + d^2 and
-    # v.pv = v0.pv0 + s d pv0_z + s d' v0_z + d d': per step, one (2, 5) @ (5, 6) product
-    # with the rows of Q = [|v0|^2, v0_z, 1, v0.pv0, pv0_z].
-    ref_pose = np.stack([r.pose for r in references])  # (B, S, 6)
-    ref_twist = np.stack([r.twist for r in references])
-    Q = np.stack([reference_leg_terms(robot, r.pose, r.twist) for r in references], axis=1)  # (S, B, 5, 6)
-    zeta_ref = (side[:, None] * ref_pose[:, :, 2]).T.tolist()  # (S, B) reference height along the normal
-    dzeta_ref = (side[:, None] * ref_twist[:, :, 2]).T.tolist()
-    force_ref = batch.force_ref.T.tolist()
-    side_l = side.tolist()
-    zs_l = batch.surface_z.tolist()
-    k_l = batch.stiffness.tolist()
-    point = batch.point[..., None]  # (B, 3, 1)
-    has_point = bool(np.any(batch.point != 0))
-    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    l0 = np.sqrt(Q[:, :, 0])  # (S, B, 6) unmodified reference legs
-    l0_min, l0_max = l0.min(axis=(1, 2)).tolist(), l0.max(axis=(1, 2)).tolist()
-
-    # Initial state: at rest on the reference's first pose, the PID integrators holding it.
-    p, R = pose_to_matrix(ref_pose[:, 0])
-    V = np.zeros((B, 6))
-    sigma = inverse_dynamics(robot, p, R, V, V) / Ig if Ig > 0 else np.zeros((B, 6))
-
-    # Each step's arrays are new objects, so the records keep references and stack at the end.
-    rec_p, rec_R, rec_len, rec_pid, rec_F, rec_G, rec_d, rec_held, rec_eng = [], [], [], [], [], [], [], [], []
-    stroke_limited = np.zeros((B, S), dtype=bool)
-    K_step = c = None
-    runs = list(zip(loops, side_l, zs_l, k_l))
-    l_prev = np.sqrt(Q[0][:, 0])  # the reference legs at t_0 (no filter offset yet)
-    ldot_prev = Q[0][:, 3] / l_prev
-    d_now = [0.0] * B
-    for n in range(S):
-        # Actual legs (eqs. 2-4): r = R b, unit vectors u, J = [u, r x u], with
-        # r x u = R (b x R^T u).
-        Rt = np.swapaxes(R, 1, 2)
-        r = b_pts @ Rt  # (B, 6, 3)
-        legs = r + (p[:, None, :] - a_pts)
-        length = np.sqrt((legs * legs).sum(-1))
-        u = legs / length[..., None]
-        ru = (b_skew @ (u @ R)[..., None])[..., 0] @ Rt
-        J = np.concatenate([u, ru], axis=-1)  # (B, 6, 6)
-        ldot = (J @ V[..., None])[..., 0]
-        if has_point:
-            offset_c = (R @ point)[..., 0]  # (B, 3) contact point offset, base frame
-            zc = (p[:, 2] + offset_c[:, 2]).tolist()
+def reached(metrics: dict, scenario: Scenario, held: np.ndarray, clamped: np.ndarray,
+            settings: ControlSettings) -> dict:
+    """{"reached": bool, "not_reached_reason": str or None}: did the run's force end within the
+    2 % band of the reference force (the settling band), and if not, why (from what the run
+    recorded: stopped, strokes clamped, the force guard holding, no contact, pure impedance)."""
+    ref = metrics["reference_force_n"]
+    final = metrics["final_force_n"]
+    if scenario.reference is None:  # a replayed trajectory: its contact phases (contact_metrics)
+        n, got = metrics["contact_count"], metrics["contacts_reaching_band"]
+        closed, touched = metrics["closed_phase_count"], metrics["closed_phases_with_contact"]
+        if metrics["stopped"]:
+            why = f"the robot was stopped at {metrics['stopped_at_s']:.3f} s: {metrics['stop_reason']}"
+        elif touched < closed:
+            why = f"{closed - touched} of {closed} closed phases made no contact"
+        elif got < n:
+            why = f"{n - got} of {n} contacts never came within +-{metrics['contact_band_pct']:g} % of the reference"
         else:
-            offset_c = None
-            zc = p[:, 2].tolist()
-
-        # Contact (eq. 9) from the actual pose, and the force side of the controller, which
-        # sets the modified reference for the end of the step (m = n + 1).
-        m = n + 1 if n + 1 < S else n
-        coefs, Fs, helds, wz = [], [], [], []
-        d_abs = 0.0
-        zr, dzr, fr = zeta_ref[m], dzeta_ref[m], force_ref[n]
-        for b, (loop, s_b, z_e, k_e) in enumerate(runs):
-            Fb = k_e * max(s_b * (zc[b] - z_e), 0.0)
-            d, dd, h = loop.step(Fb, s_b * zc[b], fr[b], zr[b], dzr[b])
-            coefs.append(((1.0, 2.0 * s_b * d, d * d, 0.0, 0.0), (0.0, s_b * dd, d * dd, 1.0, s_b * d)))
-            Fs.append(Fb)
-            helds.append(h)
-            wz.append(-s_b * Fb)
-            d_abs = max(d_abs, abs(d))
-
-        # Modified reference legs at the end of the step; strokes clamped inside their limits.
-        lv = np.array(coefs) @ Q[m]  # (B, 2, 6): |v|^2 and v.pv
-        l_ref = np.sqrt(lv[:, 0])
-        ldot_ref = lv[:, 1] / l_ref
-        # A filter offset d moves each reference leg by at most |d| (|dl/dd| <= 1), so the
-        # precomputed extremes of the unmodified legs tell when the exact check is needed.
-        if (l0_min[m] - d_abs < lo or l0_max[m] + d_abs > hi) and np.abs(l_ref - mid).max() > half:
-            clamped = np.abs(l_ref - mid) > half
-            l_ref = np.clip(l_ref, lo, hi)
-            ldot_ref = np.where(clamped, 0.0, ldot_ref)
-            stroke_limited[:, m] = clamped.any(axis=1)
-
-        # The record of sample n: the state at t_n, and what the PID forces (eq. 7) there are
-        # made of (computed for all samples at once after the loop).
-        rec_p.append(p)
-        rec_R.append(R)
-        rec_len.append(length)
-        rec_pid.append((l_prev, ldot_prev, ldot, sigma))
-        rec_F.append(Fs)
-        rec_G.append([loop.gain for loop in loops])
-        rec_d.append(d_now)
-        rec_held.append(helds)
-        rec_eng.append([loop.engaged for loop in loops])
-        d_now = [loop.delta for loop in loops]
-        if n == S - 1:
-            break
-
-        if rk4:
-            p, R, V, sigma = _rk4_step(robot, batch, p, R, V, sigma, (l_prev, ldot_prev), (l_ref, ldot_ref),
-                                       dt, pid)
-            l_prev, ldot_prev = l_ref, ldot_ref
-            continue
-        # The linearly implicit step (module docstring), the PID evaluated at the end of the
-        # step: f = P (l_r(t+dt) - l - dt J V') + D (l_r'(t+dt) - J V') + I sigma. M, c and
-        # W = I + dt M^-1 J^T (D + dt P) J are refreshed every `update_every` steps
-        # (K_step = W^-1 M^-1); J, the forces and the contact every step.
-        JT = np.swapaxes(J, 1, 2)
-        if n % update_every == 0:
-            if not (np.all(np.isfinite(V)) and np.abs(V).max() < MAX_SPEED):
-                raise SimulationDiverged(f"the closed loop diverged at t = {n * dt:.4g} s (step {dt:g} s, "
-                                         f"{'explicit' if explicit else 'semi-implicit'})")
-            K_step = implicit_matrix(robot, p, R, J, dt, Dg + dt * Pg, explicit)
-            c = bias_forces(robot, p, R, V)
-        err = l_ref - length
-        if explicit:
-            f = pid_forces(pid, l_prev - length, ldot_prev - ldot, sigma)
-        else:
-            f = Pg * err + Dg * ldot_ref - (Dg + dt * Pg) * ldot + Ig * sigma
-        g = (JT @ f[..., None])[..., 0] - c
-        # The contact wrench on the platform: a force along z at the contact point.
-        g[:, 2] += wz
-        if has_point:
-            fz = np.asarray(wz)
-            g[:, 3] += offset_c[:, 1] * fz
-            g[:, 4] -= offset_c[:, 0] * fz
-        V = V + (K_step @ (dt * g)[..., None])[..., 0]
-        sigma = sigma + dt * err
-        p = p + dt * V[:, :3]
-        R = _rotate(dt * V[:, 3:]) @ R
-        l_prev, ldot_prev = l_ref, ldot_ref
-
-    l_at, ldot_ref_at, ldot_at, sigma_at = (np.stack(x, axis=1) for x in zip(*rec_pid))
-    lengths = np.stack(rec_len, axis=1)
-    rec = {"p": np.stack(rec_p, axis=1), "R": np.stack(rec_R, axis=1), "lengths": lengths,
-           "forces": pid_forces(pid, l_at - lengths, ldot_ref_at - ldot_at, sigma_at), "force": np.array(rec_F).T,
-           "gain": np.array(rec_G).T,
-           "offset": np.array(rec_d).T, "force_limited": np.array(rec_held).T, "stroke_limited": stroke_limited,
-           "engaged": np.array(rec_eng).T}
-    return rec
-
-
-def implicit_matrix(robot: Robot, p: np.ndarray, R: np.ndarray, J: np.ndarray, dt: float, stiff: float,
-                    explicit: bool = False) -> np.ndarray:
-    """K = W^-1 M^-1, W = I + dt M^-1 J^T stiff J (stiff = D + dt P): (B, 6, 6) for states
-    p (B, 3), R (B, 3, 3) and inverse Jacobians J (B, 6, 6); M^-1 alone if `explicit`."""
-    Minv = np.linalg.inv(mass_matrix(robot, p, R))
-    if explicit:
-        return Minv
-    JT = np.swapaxes(J, 1, 2)
-    return np.linalg.inv(np.eye(6) + dt * (Minv @ JT @ (stiff * J))) @ Minv
-
-
-def _rotate(theta: np.ndarray) -> np.ndarray:
-    """(B, 3) rotation vectors -> (B, 3, 3) matrices (Rodrigues, replay.loop.rotation_step)."""
-    return np.array([rotation_step(x, y, z) for x, y, z in theta.tolist()]).reshape(-1, 3, 3)
-
-
-def _rk4_step(robot, batch, p, R, V, sigma, start, end, dt, pid):
-    """One explicit RK4 step of the plant and the PID (continuous within the step: the reference
-    legs (lengths, rates) go linearly from `start` to `end`), with M and c of the robot model
-    at every stage. R is integrated as a matrix (R' = [w]x R) and re-orthonormalised after."""
-    from .dynamics import forward_dynamics
-
-    a_pts = robot.base_points
-    b_pts_T = robot.platform_points.T
-    side = batch.side
-
-    def deriv(p, R, V, sigma, frac):
-        l_ref = start[0] + frac * (end[0] - start[0])
-        ldot_ref = start[1] + frac * (end[1] - start[1])
-        r = (R @ b_pts_T).transpose(0, 2, 1)
-        legs = p[:, None, :] + r - a_pts
-        length = np.linalg.norm(legs, axis=-1)
-        u = legs / length[..., None]
-        J = np.concatenate([u, np.cross(r, u)], axis=-1)
-        ldot = np.einsum("bij,bj->bi", J, V)
-        err = l_ref - length
-        f = pid_forces(pid, err, ldot_ref - ldot, sigma)
-        offset_c = (R @ batch.point[..., None])[..., 0]
-        F = batch.stiffness * np.maximum(side * (p[:, 2] + offset_c[:, 2] - batch.surface_z), 0.0)
-        w = np.zeros((len(p), 6))
-        w[:, 2] = -side * F
-        w[:, 3:] = np.cross(offset_c, w[:, :3])
-        Vd = forward_dynamics(robot, p, R, V, f, w)
-        return V[:, :3], skew(V[:, 3:]) @ R, Vd, err
-
-    k1 = deriv(p, R, V, sigma, 0.0)
-    k2 = deriv(p + 0.5 * dt * k1[0], R + 0.5 * dt * k1[1], V + 0.5 * dt * k1[2], sigma + 0.5 * dt * k1[3], 0.5)
-    k3 = deriv(p + 0.5 * dt * k2[0], R + 0.5 * dt * k2[1], V + 0.5 * dt * k2[2], sigma + 0.5 * dt * k2[3], 0.5)
-    k4 = deriv(p + dt * k3[0], R + dt * k3[1], V + dt * k3[2], sigma + dt * k3[3], 1.0)
-    out = [x + dt / 6.0 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip((p, R, V, sigma), k1, k2, k3, k4)]
-    if not (np.all(np.isfinite(out[2])) and np.abs(out[2]).max() < MAX_SPEED):
-        raise SimulationDiverged(f"the closed loop diverged (explicit RK4, step {dt:g} s)")
-    U, _, Vt = np.linalg.svd(out[1])
-    out[1] = U @ Vt
-    return tuple(out)
+            return {"reached": True, "not_reached_reason": None}
+        return {"reached": False, "not_reached_reason": why}
+    ok = ref > 0 and abs(final - ref) <= 0.02 * ref and not metrics["stopped"]
+    if ok:
+        return {"reached": True, "not_reached_reason": None}
+    late = slice(-max(1, int(round(scenario.final_window / metrics["time_step_s"]))), None)
+    if metrics["stopped"]:
+        why = f"the robot was stopped at {metrics['stopped_at_s']:.3f} s: {metrics['stop_reason']}"
+    elif metrics["first_contact_s"] is None:
+        why = "the platform never touched the surface"
+    elif clamped[late].any():
+        why = (f"the reference legs were held at their stroke limits over the final {scenario.final_window:g} s "
+               f"(the platform cannot go deeper)")
+    elif held[late].any():
+        why = f"the force guard held the reference over the final {scenario.final_window:g} s"
+    elif scenario.control == "impedance":
+        why = ("pure impedance settles at k_e K / (K + k_e) (z_r - z_e), not at the reference force "
+               "(paper Fig. 12)")
+    elif metrics["settling_time_s"] is None:
+        why = f"the force had not settled by the end of the run ({metrics['sim_seconds']:g} s)"
+    else:
+        why = f"the force settled at {final:.4g} N"
+    return {"reached": False, "not_reached_reason": f"final force {final:.4g} N vs reference {ref:.4g} N: {why}"}

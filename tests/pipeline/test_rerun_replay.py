@@ -86,10 +86,10 @@ def test_interrupted_replay_keeps_the_earlier_recording(replayed, tmp_path, data
     shutil.copytree(replayed[0], out)
     before = (out / "replay.rrd").read_bytes()
     run = interrupt_while_logging(CHILD, ["replay", str(data_dir / "scenarios" / "fuzzy-10N.toml"), "--out", str(out)],
-                                  sig, (out, ".replay.rrd.*.part"))
+                                  sig, (tmp_path, ".out.*.jawlab-staging/.replay.rrd.*.part"))
     assert run.parts_seen
     assert run.returncode != 0
     assert (out / "replay.rrd").read_bytes() == before
     assert verify(out / "replay.rrd")[0]
-    if sig != signal.SIGKILL:
-        assert list(out.glob(".*.part")) == []
+    if sig != signal.SIGKILL:  # the staged set is gone; the earlier set untouched
+        assert list(out.glob(".*.part")) == [] and list(tmp_path.glob(".out.*")) == []

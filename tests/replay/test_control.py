@@ -16,11 +16,12 @@ from replay.control import (
     ImpedanceParams,
     PidGains,
     closure_step,
-    force_guard_depth,
+    guard_retreat,
     impedance_discretisation,
     impedance_response,
     load_control,
     pid_forces,
+    predicted_force,
     rate_filter_step,
 )
 
@@ -106,10 +107,10 @@ def _algebraic_loop(settings, fuzzy, k_e, z_e, z_r, force_ref, seconds=4.0, dt=2
         zr = z_r * min(1.0, n * dt / 0.5) if motion is None else motion(n * dt)
         zeta_r = side * zr
         d, _, _ = loop.step(F, zeta_c, force_ref, zeta_r, 0.0)
-        zeta_c = zeta_r + d
+        zeta_c = zeta_r + float(d[0])
         F = k_e * max(0.0, zeta_c - side * z_e)
         out.append(F)
-        gain.append(loop.gain)
+        gain.append(float(loop.gain[0]))
     return (np.array(out), np.array(gain)) if with_gain else np.array(out)
 
 
@@ -199,14 +200,19 @@ def test_a_second_closing_starts_from_the_gain_the_first_found(settings):
 def test_force_guard_holds_an_ideal_loop_below_the_maximum(settings):
     # Pure impedance told 60 mm into a stiff surface would make 3000*600/3600*0.058 = 29 N.
     F = _algebraic_loop(settings, False, 3000.0, z_e=0.002, z_r=0.060, force_ref=10.0)
-    assert F.max() <= settings.safety.guard_force * (1 + 1e-9)
+    assert 3000 * 600 / 3600 * 0.058 > settings.safety.max_contact_force
+    assert F.max() < settings.safety.max_contact_force
     assert F[-1] > 0.9 * settings.safety.guard_force  # held at the guard, not backed off
 
 
-def test_force_guard_depth():
-    assert force_guard_depth(10.0, 0.01, 13.5, 2e-4) == pytest.approx(0.0135)
-    assert force_guard_depth(0.1, 1e-4, 13.5, 2e-4) == math.inf  # too shallow to trust
-    assert force_guard_depth(0.0, 0.01, 13.5, 2e-4) == math.inf
+def test_the_guard_predicts_the_force_and_retreats_to_the_guard_force():
+    assert predicted_force(np.array([10.0, 10.0]), np.array([500.0, -500.0]), 0.004).tolist() == [12.0, 10.0]
+    # 4 mm past the last height out of contact at 12 N on a 3000 N/m surface (truly 1 mm past
+    # the surface): the secant says 3000 N/m... here 12 N / 4 mm, so the retreat is at least enough.
+    zeta, free = np.array([0.004]), np.array([0.0])
+    depth = guard_retreat(zeta, np.array([12.0]), np.array([14.0]), free, 10.0)
+    assert depth[0] == pytest.approx(0.004 - 4.0 / (12.0 / 0.004))
+    assert guard_retreat(zeta, np.array([5.0]), np.array([5.0]), free, 10.0)[0] == pytest.approx(0.004)
 
 
 def test_gain_integrates_only_when_engaged(settings):

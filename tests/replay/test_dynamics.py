@@ -173,26 +173,3 @@ def test_mujoco_peer_holds_still_under_our_static_forces(robot):
     assert np.abs(twist).max() < 1e-3
     assert np.allclose(mj.leg_lengths(), np.linalg.norm(p_mj + robot.platform_points @ R_mj.T - robot.base_points,
                                                         axis=1), atol=2e-5)
-
-
-def test_the_one_state_paths_are_the_vectorised_functions(robot, lopsided):
-    """bias_forces_one and mass_matrix_one (the closed loop's refresh, on floats) against
-    bias_forces and mass_matrix (checked against MuJoCo above), and M + w J^T J against
-    mass_matrix plus the inverse Jacobian's J^T J."""
-    from replay.kinematics import inverse_jacobian
-
-    rng = np.random.default_rng(8)
-    for rb in (robot, lopsided):
-        lo, hi = rb.jaw_workspace_min, rb.jaw_workspace_max
-        for _ in range(20):
-            pose = lo + (hi - lo) * rng.random(6)
-            pose[:3] += rb.home_position
-            p, R = pose_to_matrix(pose)
-            twist = rng.normal(size=6) * [0.2, 0.2, 0.2, 2, 2, 2]
-            c = dyn.bias_forces(rb, p, R, twist)[0]
-            assert np.abs(dyn.bias_forces_one(rb, p[0], R[0], twist) - c).max() < 1e-12 * max(1.0, np.abs(c).max())
-            M = dyn.mass_matrix(rb, p, R)[0]
-            assert np.abs(np.array(dyn.mass_matrix_one(rb, p[0], R[0])) - M).max() < 1e-14
-            J = inverse_jacobian(rb, p, R)[0]
-            W = np.array(dyn.mass_matrix_one(rb, p[0], R[0], jtj_weight=0.46))
-            np.testing.assert_allclose(W, M + 0.46 * J.T @ J, rtol=0, atol=1e-13)

@@ -136,7 +136,7 @@ def test_configuration_errors_name_file_and_key(tmp_path, data_dir):
         "bad term": (text.replace('["z",  "ns", "nm", "nl"', '["z",  "nx", "nm", "nl"', 1), "fuzzy.rules"),
         "unknown key": (text.replace("[fuzzy.force_error]", "[fuzzy.force_error]\nwidth = 2", 1),
                         "fuzzy.force_error.width"),
-        "missing": (text.replace("scale = 10.0\n", "", 1), "fuzzy.rate_of_force.scale"),
+        "typo": (text.replace("scale = 10.0\n", "scal = 10.0\n", 1), "did you mean 'fuzzy.rate_of_force.scale'"),
     }
     for name, (body, key) in cases.items():
         path = tmp_path / f"{name}.toml"

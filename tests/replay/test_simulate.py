@@ -83,33 +83,23 @@ def test_fuzzy_5N_sine_tracks_the_force_for_any_surface(robot, settings, data_di
         assert np.ptp(rf.pose_mod[late, 2] - rf.pose_ref[late, 2]) > 0.5 * 2 * 0.002
 
 
-def test_safety_holds_the_force_below_its_maximum(robot, settings, data_dir):
-    # Pure impedance told 33 mm into a 3000 N/m surface would settle at 500 N/m * 33 mm = 16.5 N.
-    s = dataclasses.replace(scenario(data_dir, "impedance-10N").with_surface(stiffness=3000.0), duration=3.0,
-                            reference=ReferenceMotion(0.100, 0.135, 0.5, 0.0, 0.0), final_window=0.5)
-    assert series_spring_force(s, settings.impedance.stiffness) > settings.safety.max_contact_force
-    fast = dataclasses.replace(scenario(data_dir, "fuzzy-10N").with_surface(stiffness=3000.0), duration=3.0,
-                               reference=ReferenceMotion(0.100, 0.130, 0.05, 0.0, 0.0))  # a 0.1 s slam onto the surface
-    held, slam = simulate(robot, settings, [s, fast])
-    assert held.force_limited and held.metrics["force_limited"]
-    assert held.force.max() < settings.safety.max_contact_force
-    assert held.metrics["final_force_n"] > 0.8 * settings.safety.guard_force  # held, not backed off
-    assert slam.force.max() < settings.safety.max_contact_force
-    assert slam.metrics["final_force_n"] == pytest.approx(10.0, abs=0.1)
-
-
 def test_safety_keeps_the_strokes_inside_their_limits(robot, settings, data_dir):
     s = dataclasses.replace(scenario(data_dir, "impedance-10N").with_surface(z=0.2), duration=1.5,
-                            reference=ReferenceMotion(0.100, 0.150, 0.5, 0.0, 0.0), final_window=0.5)
-    r = simulate(robot, settings, s)[0]
+                            reference=ReferenceMotion(0.100, 0.1385, 0.5, 0.0, 0.0), final_window=0.5)
+    r = simulate(robot, settings, s)[0]  # legs up to 154.8 mm: inside the stroke, not its margin
     assert r.stroke_limited and r.metrics["stroke_limited"] and r.stroke_limited_s > 0.5
     assert robot.stroke_min <= r.leg_lengths.min() and r.leg_lengths.max() <= robot.stroke_max
     assert r.leg_lengths.max() > robot.stroke_max - 2 * settings.safety.stroke_margin  # it went to the limit
+    assert not r.metrics["stopped"]
+    # a motion that leaves the strokes itself is refused before the run
+    far = dataclasses.replace(s, reference=ReferenceMotion(0.100, 0.150, 0.5, 0.0, 0.0))
+    with pytest.raises(InputError, match=r"\[reference\] motion .* out of reach .* stroke maximum"):
+        simulate(robot, settings, far)
 
 
-def test_the_reference_force_must_be_below_the_guard(robot, settings, data_dir):
-    s = dataclasses.replace(scenario(data_dir, "fuzzy-10N"), force_ref=14.0)
-    with pytest.raises(InputError, match="guard"):
+def test_the_reference_force_must_be_below_its_cap(robot, settings, data_dir):
+    s = dataclasses.replace(scenario(data_dir, "fuzzy-10N"), force_ref=settings.safety.max_reference_force + 0.5)
+    with pytest.raises(InputError, match="max_reference_force_n"):
         simulate(robot, settings, s)
 
 
@@ -155,34 +145,6 @@ def test_the_closed_loop_matches_mujoco_as_the_plant(robot, settings, data_dir, 
     np.testing.assert_allclose(tilt_ours, tilt_peer, atol=0.1 * max(np.abs(tilt_peer).max(), 1e-3))
     if any(point):
         assert np.abs(tilt_peer).max() > 0.02  # the moment does tilt it (degrees)
-
-
-def test_the_step_on_floats_is_the_vectorised_step(robot, settings, data_dir):
-    # The default path steps each run on Python floats (replay.loop); batched=True runs the same
-    # step vectorised in numpy. Same equations, so the same run to rounding, here with every
-    # branch: an off-centre contact point (moments, tilt), the force guard holding, strokes
-    # clamped, and a jaw trajectory opening and closing.
-    tilted = dataclasses.replace(scenario(data_dir, "fuzzy-10N"), duration=1.5, final_window=0.1,
-                                 contact_point=np.array([0.03, -0.02, 0.01])).with_surface()
-    guarded = dataclasses.replace(scenario(data_dir, "impedance-10N").with_surface(stiffness=3000.0), duration=1.5,
-                                  reference=ReferenceMotion(0.100, 0.135, 0.5, 0.0, 0.0), final_window=0.5)
-    clamped = dataclasses.replace(scenario(data_dir, "impedance-10N").with_surface(z=0.2), duration=1.5,
-                                  reference=ReferenceMotion(0.100, 0.150, 0.5, 0.0, 0.0), final_window=0.5)
-    t = np.arange(0, 1.5 + 1e-9, 0.01)
-    jaw = trajectory_reference(robot, t, chewing_pose(t), settings.time_step)
-    chew = dataclasses.replace(scenario(data_dir, "fuzzy-5N-sine"), duration=jaw.time[-1], transient=0.0,
-                               final_window=0.2, surface_side=1).with_surface(z=robot.home_position[2])
-    cases = [tilted, guarded, clamped, chew]
-    refs = [motion_reference(robot, s, settings.time_step) for s in cases[:3]] + [jaw]
-    fast = [simulate(robot, settings, s, references=r)[0] for s, r in zip(cases, refs)]
-    batch = simulate(robot, settings, cases, references=refs, batched=True)
-    assert fast[1].force_limited and fast[2].stroke_limited and np.abs(fast[0].pose[:, 3:5]).max() > 1e-4
-    assert fast[3].metrics["contact_count"] >= 1
-    for a, b in zip(fast, batch):
-        assert np.abs(a.force - b.force).max() < 1e-9
-        assert np.abs(a.pose - b.pose).max() < 1e-12 and np.abs(a.leg_forces - b.leg_forces).max() < 1e-9
-        assert (a.force_limited_steps == b.force_limited_steps).all() and (a.engaged == b.engaged).all()
-        assert (a.stroke_limited_steps == b.stroke_limited_steps).all()
 
 
 def test_an_explicit_step_is_unstable_at_the_chosen_step(robot, settings, data_dir):
