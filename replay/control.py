@@ -74,11 +74,14 @@ class PidGains:
 
 @dataclass(frozen=True)
 class ImpedanceParams:
-    """Eq. 8 / Table I along z: mass N s^2/m, damping N s/m, stiffness N/m."""
+    """Eq. 8 / Table I along z: mass N s^2/m, damping N s/m, stiffness N/m; on stiff surfaces the
+    damping is raised to min_damping_ratio and to lag_damping times k dt (replay.simulate.filter_damping)."""
 
     mass: float
     damping: float
     stiffness: float
+    min_damping_ratio: float = 0.0
+    lag_damping: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -108,13 +111,20 @@ class Safety:
 @dataclass(frozen=True)
 class ForceControl:
     """When the force is controlled (ForceLoop, closure_step): engage_distance m, approach_speed
-    m/s, release_distance m; the filter gain G stays within [gain_min, gain_max]."""
+    m/s, release_distance m; the filter gain G stays within [gain_min, gain_max]; under force
+    control the filter's output stays within max_offset m of its anchor and moves at most
+    max_offset_speed m/s; the approach raises the force by at most F_ref per approach_time s, but
+    is never paced below min_approach_speed m/s (replay.simulate.approach_limit)."""
 
     engage_distance: float
     approach_speed: float
     release_distance: float
     gain_min: float
     gain_max: float
+    max_offset: float
+    max_offset_speed: float
+    approach_time: float
+    min_approach_speed: float
 
 
 @dataclass(frozen=True)
@@ -291,11 +301,12 @@ class ForceLoop:
 
     Closed phases (module docstring): `closure_step` on the reference's distance from the surface
     `zeta_surface` (= side * z_e). Open: the filter yields to any force (input -F, d relative to
-    the moving reference: the platform follows it) and G is held. Closed with force control
-    (fuzzy, F_ref > 0): the filter's output is relative to an anchor a instead of the reference,
-    x = a + e, M e'' + B e' + K e = G F_ref - F; a is the reference followed towards the surface,
-    never past it, never back and never faster than `approach_limit` (m/s, per run: how fast the
-    surface may be met, replay.simulate.approach_limit). So the reference's motion past the surface does not move the
+    the moving reference: the platform follows it) and G is held. Closed (F_ref > 0): the filter's
+    output is relative to an anchor a instead of the reference, x = a + e, M e'' + B e' + K e =
+    G F_ref - F; a is the reference followed towards the surface never faster than
+    `approach_limit` (m/s, per run: how fast the surface may be met, replay.simulate.approach_limit);
+    pure impedance (G = 0) follows it past the surface and back at once (its steady state is still
+    k_e K / (K + k_e) (z_r - z_e)); under fuzzy control a stops at the surface and never goes back. So the reference's motion past the surface does not move the
     force (Fig. 14's sinusoid), a reference that asks more or less than F_ref by itself changes
     nothing, and a reference that closes onto the surface still brings the platform there at its
     own pace; out of contact G grows
@@ -309,7 +320,7 @@ class ForceLoop:
     """
 
     def __init__(self, settings: ControlSettings, fuzzy, dt: float, zeta_surface=math.inf, runs: int | None = None,
-                 approach_limit=math.inf):
+                 approach_limit=math.inf, damping=None):
         fuzzy = np.asarray(fuzzy, dtype=bool)
         zeta_surface = np.asarray(zeta_surface, dtype=float)
         B = runs if runs is not None else max(fuzzy.size, zeta_surface.size)
@@ -324,9 +335,17 @@ class ForceLoop:
         speed = np.minimum(fc.approach_speed, self.approach_limit)
         self.approach_rate = settings.impedance.stiffness * speed  # x 1/F_ref: dG/dt, 1/s
         self.gain_min, self.gain_max = fc.gain_min, fc.gain_max
+        self.max_offset, self.offset_speed = fc.max_offset, fc.max_offset_speed
         self.hysteresis = fc.release_distance
         self.stiffness = settings.impedance.stiffness
-        Phi, Gam = impedance_discretisation(settings.impedance, dt)
+        # The filter per run: Table I's, or with the damping `damping` (B,) N s/m of stiff surfaces
+        # (replay.simulate.filter_damping).
+        imp = settings.impedance
+        dampings = np.broadcast_to(np.asarray(imp.damping if damping is None else damping, dtype=float), (B,))
+        pairs = {b: impedance_discretisation(ImpedanceParams(imp.mass, b, imp.stiffness), dt)
+                 for b in set(dampings.tolist())}
+        Phi = np.stack([pairs[b][0] for b in dampings.tolist()], axis=-1)  # (2, 2, B)
+        Gam = np.stack([pairs[b][1] for b in dampings.tolist()], axis=-1)  # (2, B)
         self.phi, self.gam = Phi, Gam
         self.time_constant = settings.rate_time_constant
         self.threshold = settings.contact_threshold
@@ -343,6 +362,7 @@ class ForceLoop:
         self.closed = np.zeros(B, dtype=bool)  # the closing detector's state (closure_step)
         self.gap_extreme = np.full(B, math.inf)
         self.engaged = np.zeros(B, dtype=bool)  # the last step controlled the force (closed, F_ref > 0)
+        self.at_bound = np.zeros(B, dtype=bool)  # the filter's output at force_control.max_offset_m
 
     def step(self, force, zeta, force_ref, zeta_ref, dzeta_ref):
         dt = self.dt
@@ -359,6 +379,7 @@ class ForceLoop:
         self.zeta_free = np.where(contact, self.zeta_free, zeta)
         self.touched |= contact
         gain_before = self.gain
+        self._before = (self.gain, self.e, self.de, self.delta, self.ddelta, self.base, self.dbase)
         self.closed, self.gap_extreme = closure_step(self.closed, self.zeta_surface - zeta_ref, self.gap_extreme,
                                                       self.engage_distance, self.hysteresis)
         closed = self.engaged = self.closed & (force_ref > 0)
@@ -374,27 +395,41 @@ class ForceLoop:
                 rate_g = np.where(pushing, self.system.gain.scale * fuzzy_block(self.system, pushing, e, r), rate_g)
             gain = np.where(control, np.clip(gain + dt * rate_g, self.gain_min, self.gain_max), gain)
         f_in = np.where(closed, filter_input(gain, force_ref, force), -force)
-        # The filter's output e is relative to a base: the reference while open or pure impedance
-        # (e = d), the anchor while the force is controlled. Re-based where the mode changes, so
-        # the modified reference is continuous.
+        # The filter's output e is relative to a base: the reference while open (e = d), an anchor
+        # while the force is controlled (closed: fuzzy or pure impedance). Re-based where the mode
+        # changes, so the modified reference is continuous.
         zr_prev, dzr_prev = self.zeta_ref_prev, self.dzeta_ref_prev
-        anchor = np.where(control & ~self.anchored, np.minimum(zr_prev, self.zeta_surface), self.anchor)
-        base = np.where(control, anchor, zr_prev)
-        dbase = np.where(control, self.danchor, dzr_prev)
+        start = closed & ~self.anchored
+        anchor = np.where(start, np.where(self.fuzzy, np.minimum(zr_prev, self.zeta_surface), zr_prev), self.anchor)
+        base = np.where(closed, anchor, zr_prev)
+        dbase = np.where(closed, self.danchor, dzr_prev)
         e = self.e + self.base - base
         de = self.de + self.dbase - dbase
         (p00, p01), (p10, p11) = self.phi
         g0, g1 = self.gam
-        e, de = p00 * e + p01 * de + g0 * f_in, p10 * e + p11 * de + g1 * f_in
-        # The anchor follows the reference towards the surface, never past it, never back, never
-        # faster than the approach limit.
-        reach = np.minimum(self.zeta_surface, anchor + self.approach_limit * dt)
-        following = control & (zeta_ref > anchor) & (zeta_ref < reach)
-        anchor = np.where(control, np.maximum(anchor, np.minimum(zeta_ref, reach)), anchor)
-        paced = control & (zeta_ref >= reach) & (reach < self.zeta_surface)
-        danchor = np.where(following, dzeta_ref, np.where(paced, self.approach_limit, 0.0))
-        base = np.where(control, anchor, zeta_ref)
-        dbase = np.where(control, danchor, dzeta_ref)
+        e_next, de = p00 * e + p01 * de + g0 * f_in, p10 * e + p11 * de + g1 * f_in
+        # Under force control the filter's output moves at most offset_speed and stays within
+        # max_offset of the anchor; where it is held there, G may not grow (anti-windup).
+        step = self.offset_speed * dt
+        bounded = np.clip(np.clip(e_next, e - step, e + step), -self.max_offset, self.max_offset)
+        limited = control & (bounded != e_next)
+        e = np.where(control, bounded, e_next)
+        de = np.where(limited, np.clip(de, -self.offset_speed, self.offset_speed) * (np.abs(bounded) < self.max_offset),
+                      de)
+        gain = np.where(limited, np.minimum(gain, gain_before), gain)
+        self.at_bound = control & (np.abs(e) >= self.max_offset)
+        # The anchor follows the reference towards the surface never faster than the approach
+        # limit; under fuzzy control never past the surface and never back (pure impedance follows
+        # the reference past it, and back at once).
+        reach = anchor + self.approach_limit * dt
+        target = np.where(self.fuzzy, np.minimum(zeta_ref, self.zeta_surface), zeta_ref)
+        new = np.minimum(target, reach)
+        new = np.where(self.fuzzy, np.maximum(anchor, new), new)
+        danchor = np.where(new == zeta_ref, dzeta_ref, np.where(new == reach, self.approach_limit, 0.0))
+        anchor = np.where(closed, new, anchor)
+        danchor = np.where(closed, danchor, 0.0)
+        base = np.where(closed, anchor, zeta_ref)
+        dbase = np.where(closed, danchor, dzeta_ref)
         d, dd = base + e - zeta_ref, dbase + de - dzeta_ref
         # The guard.
         predicted = predicted_force(force, self.rate, self.horizon)
@@ -408,10 +443,24 @@ class ForceLoop:
         self.gain = gain
         self.delta, self.ddelta = d, dd
         self.e, self.de = d + zeta_ref - base, dd + dzeta_ref - dbase
-        self.anchor, self.danchor, self.anchored = anchor, danchor, control
+        self.anchor, self.danchor, self.anchored = anchor, danchor, closed
         self.base, self.dbase = base, dbase
         self.zeta_ref_prev, self.dzeta_ref_prev = zeta_ref, dzeta_ref
         return d, dd, held
+
+    def hold(self, runs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Undo the last step's filter and gain for the runs `runs` (B,) bool, whose modified reference
+        the strokes could not follow (anti-windup: the filter may not run away past what the legs can
+        do); returns the (d, d') they keep, relative to the new reference."""
+        gain, e, de, _, _, base, dbase = self._before
+        self.gain = np.where(runs, np.minimum(self.gain, gain), self.gain)
+        # keep the modified reference where it was: x = base + e of the step before
+        x_prev, xd_prev = base + e, dbase + de
+        self.e = np.where(runs, x_prev - self.base, self.e)
+        self.de = np.where(runs, np.minimum(xd_prev - self.dbase, self.de), self.de)
+        self.delta = np.where(runs, self.base + self.e - self.zeta_ref_prev, self.delta)
+        self.ddelta = np.where(runs, self.dbase + self.de - self.dzeta_ref_prev, self.ddelta)
+        return self.delta, self.ddelta
 
 
 # --- data/control.toml --------------------------------------------------------------------------
@@ -445,7 +494,9 @@ def load_control(path: str | Path | None = None) -> ControlSettings:
     imp_s = doc.section("impedance")
     imp = ImpedanceParams(mass=imp_s.number("mass_n_s2_per_m", low=0.0, low_open=True),
                           damping=imp_s.number("damping_n_s_per_m", low=0.0),
-                          stiffness=imp_s.number("stiffness_n_per_m", low=0.0, low_open=True))
+                          stiffness=imp_s.number("stiffness_n_per_m", low=0.0, low_open=True),
+                          min_damping_ratio=imp_s.number("min_damping_ratio", low=0.0),
+                          lag_damping=imp_s.number("lag_damping", low=0.0))
 
     fz = doc.section("fuzzy")
     terms = fz.strings("terms")
@@ -472,7 +523,11 @@ def load_control(path: str | Path | None = None) -> ControlSettings:
     force_control = ForceControl(engage_distance=fc.number("engage_distance_m", low=0.0),
                                  approach_speed=fc.number("approach_speed_m_s", low=0.0),
                                  release_distance=fc.number("release_distance_m", low=0.0),
-                                 gain_min=gain_min, gain_max=fc.number("gain_max", low=gain_min, low_open=True))
+                                 gain_min=gain_min, gain_max=fc.number("gain_max", low=gain_min, low_open=True),
+                                 max_offset=fc.number("max_offset_m", low=0.0, low_open=True),
+                                 max_offset_speed=fc.number("max_offset_speed_m_s", low=0.0, low_open=True),
+                                 approach_time=fc.number("approach_time_s", low=0.0),
+                                 min_approach_speed=fc.number("min_approach_speed_m_s", low=0.0, low_open=True))
 
     sensor = doc.section("force_sensor")
     tau = sensor.number("rate_time_constant_s", low=0.0)

@@ -135,3 +135,18 @@ def require_within_limits(robot: Robot, p: np.ndarray, R: np.ndarray, source: st
     if not check.ok:
         raise InputError(f"{source}: out of reach of robot '{robot.name}': {check.summary()}")
     return check
+
+
+def require_leg_speeds(robot: Robot, p: np.ndarray, R: np.ndarray, twist: np.ndarray, source: str = "pose") -> None:
+    """Raise InputError (naming `source` and the first sample) if the motion (poses p (N, 3), R
+    (N, 3, 3), twists (N, 6)) needs a leg faster than the robot's leg.max_speed_m_s."""
+    from .kinematics import leg_rates
+
+    rates = np.abs(leg_rates(robot, p, R, twist))
+    bad = np.flatnonzero(rates.max(axis=1) > robot.leg_max_speed)
+    if bad.size:
+        s = int(bad[0])
+        leg = int(np.argmax(rates[s]))
+        raise InputError(f"{source}: too fast for robot '{robot.name}': sample {s} needs leg {leg + 1} at "
+                         f"{rates[s, leg] * 1e3:.0f} mm/s, beyond its {robot.leg_max_speed * 1e3:g} mm/s "
+                         f"({bad.size} of {len(rates)} samples)")

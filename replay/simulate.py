@@ -37,7 +37,7 @@ from jawcore.errors import InputError
 from .control import ControlSettings, ForceLoop, pid_forces
 from .dynamics import bias_forces, inverse_dynamics
 from .kinematics import matrix_to_pose, pose_rates_to_twist, pose_to_matrix
-from .limits import joint_angles_of_legs, require_within_limits
+from .limits import joint_angles_of_legs, require_leg_speeds, require_within_limits
 from .contact import contact_offset, contact_wrench
 from .plant import (MAX_SPEED, SimulationDiverged, check_speed, implicit_matrix, leg_state, normal_mass, rk4_step,
                     semi_implicit_step)
@@ -97,7 +97,7 @@ class RunResult:
 
 def motion_reference(robot: Robot, scenario: Scenario, dt: float) -> Reference:
     """The scenario's own reference motion sampled every dt over its duration; InputError if it
-    leaves the robot's stroke or joint-angle limits anywhere."""
+    leaves the robot's stroke or joint-angle limits anywhere or needs a leg faster than its top speed."""
     if scenario.reference is None:
         raise InputError(f"{scenario.source}: no [reference] motion and no trajectory given")
     n = int(round(scenario.duration / dt)) + 1
@@ -109,7 +109,9 @@ def motion_reference(robot: Robot, scenario: Scenario, dt: float) -> Reference:
     twist = np.zeros((n, 6))
     twist[:, 2] = dz
     p, R = pose_to_matrix(pose)
-    require_within_limits(robot, p, R, f"{scenario.source}: the [reference] motion (samples every {dt:g} s)")
+    where = f"{scenario.source}: the [reference] motion (samples every {dt:g} s)"
+    require_within_limits(robot, p, R, where)
+    require_leg_speeds(robot, p, R, twist, where)
     return Reference(t, pose, twist)
 
 
@@ -144,6 +146,7 @@ def trajectory_reference(robot: Robot, time_s: np.ndarray, pose: np.ndarray, dt:
     p, R = pose_to_matrix(sampled)
     require_within_limits(robot, p, R, f"{source} (between its rows, resampled every {dt:g} s)")
     twist, _ = pose_rates_to_twist(sampled, spline(t, 1))
+    require_leg_speeds(robot, p, R, twist, f"{source} (resampled every {dt:g} s)")
     return Reference(t - t[0], sampled, twist)
 
 
@@ -198,12 +201,36 @@ def contact_substeps(robot: Robot, settings: ControlSettings, batch: _Batch, p: 
 
 
 def approach_limit(robot: Robot, settings: ControlSettings, batch: _Batch, p: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """(B,) m/s: how fast each run's modified reference may meet its surface so the impact adds at
-    most safety.impact_force_n: v (sqrt(k_e m) + k_e h) = F_impact, m the platform's effective mass
-    along the normal (plant.normal_mass), h the guard's horizon (data/control.toml [safety])."""
+    """(B,) m/s: how fast each run's modified reference may meet its surface: so the impact adds at
+    most safety.impact_force_n, v (sqrt(k_e m) + k_e h) = F_impact (m the platform's effective mass
+    along the normal, plant.normal_mass; h the guard's horizon), and so the force rises by at most
+    F_ref per force_control.approach_time_s, v = F_ref / (k_e t), but that never below
+    force_control.min_approach_speed_m_s (data/control.toml)."""
     k = batch.stiffness
     m = normal_mass(robot, batch, p, R)
-    return settings.safety.impact_force / (np.sqrt(k * m) + k * settings.safety.guard_horizon)
+    fc = settings.force_control
+    impact = settings.safety.impact_force / (np.sqrt(k * m) + k * settings.safety.guard_horizon)
+    gentle = batch.force_ref.max(axis=1) / (k * max(fc.approach_time, 1e-12))
+    return np.minimum(impact, np.maximum(gentle, fc.min_approach_speed))
+
+
+def filter_damping(robot: Robot, settings: ControlSettings, batch: _Batch, p: np.ndarray, R: np.ndarray,
+                   dt: float) -> np.ndarray:
+    """(B,) N s/m: the impedance filter's damping for each run's surface (data/control.toml
+    [impedance]): Table I's B, raised to min_damping_ratio on M and K + k_s and to lag_damping
+    k_s (dt + D/P), with k_s = k_e P_n / (k_e + P_n) the surface in series with the position loop's stiffness
+    P_n = P sum_i (J_i s)^2 along the contact's unit wrench s."""
+    imp = settings.impedance
+    offset = contact_offset(batch, R)
+    n = np.zeros_like(offset)
+    n[:, 2] = 1.0
+    s = np.concatenate([n, np.cross(offset, n)], axis=1)
+    _, _, J, _ = leg_state(robot, p, R, np.zeros((len(p), 6)))
+    P_n = settings.pid.p * np.einsum("bij,bj->bi", J, s).__pow__(2).sum(axis=1)
+    k_s = batch.stiffness * P_n / (batch.stiffness + P_n)
+    ratio = 2.0 * imp.min_damping_ratio * np.sqrt(imp.mass * (imp.stiffness + k_s))
+    lag = dt + settings.pid.d / settings.pid.p  # the sampling and the position loop's slow pole
+    return np.maximum.reduce([np.full(len(p), imp.damping), ratio, imp.lag_damping * k_s * lag])
 
 
 def reference_leg_terms(robot: Robot, ref_pose: np.ndarray, ref_twist: np.ndarray) -> np.ndarray:
@@ -274,7 +301,8 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     side = batch.side
     p, R = pose_to_matrix(np.stack([r.pose[0] for r in references]))
     loop = ForceLoop(settings, batch.fuzzy, dt, side * batch.z, runs=B,
-                     approach_limit=approach_limit(robot, settings, batch, p, R))
+                     approach_limit=approach_limit(robot, settings, batch, p, R),
+                     damping=filter_damping(robot, settings, batch, p, R, dt))
     implicit = integrator != "explicit"
 
     ref_pose = np.stack([r.pose for r in references])  # (B, S, 6)
@@ -291,7 +319,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     sigma = inverse_dynamics(robot, p, R, V, V) / pid.i if pid.i > 0 else np.zeros((B, 6))
     n_contact = int(substeps.max())
     # Records (each step's arrays are new objects, so the lists keep references).
-    rec = {k: [] for k in ("p", "R", "lengths", "pid", "force", "gain", "offset", "held", "engaged")}
+    rec = {k: [] for k in ("p", "R", "lengths", "pid", "force", "gain", "offset", "held", "engaged", "bound")}
     stroke_limited = np.zeros((B, S), dtype=bool)
     stopped = np.zeros(B, dtype=bool)
     stopped_steps = np.zeros((B, S), dtype=bool)
@@ -323,6 +351,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
             rec["gain"].append(loop.gain)
             rec["held"].append(np.zeros(B, dtype=bool))
             rec["engaged"].append(loop.engaged)
+            rec["bound"].append(loop.at_bound)
             break
 
         # The force side of the controller sets the modified reference for the end of the step.
@@ -331,6 +360,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
         rec["gain"].append(loop.gain)
         rec["held"].append(held)
         rec["engaged"].append(loop.engaged)
+        rec["bound"].append(loop.at_bound)
         d_now = d
         l_ref, ldot_ref = reference_legs(Q[m], side, d, dd)
         # A filter offset d moves each reference leg by at most |d| (|dl/dd| <= 1), so the
@@ -339,9 +369,14 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
         if l0_min[m] - d_abs < lo or l0_max[m] + d_abs > hi:
             clamped = (l_ref < lo) | (l_ref > hi)
             if clamped.any():
+                runs = clamped.any(axis=1)
+                d, dd = loop.hold(runs)  # the filter may not run away past what the legs can do
+                d_now = d
+                l_ref, ldot_ref = reference_legs(Q[m], side, d, dd)
+                clamped = (l_ref < lo) | (l_ref > hi)
                 l_ref = np.clip(l_ref, lo, hi)
                 ldot_ref = np.where(clamped, 0.0, ldot_ref)
-                stroke_limited[:, m] = clamped.any(axis=1)
+                stroke_limited[:, m] = runs
         if stopped.any():  # stopped: the legs held where they were
             l_ref = np.where(stopped[:, None], l_hold, l_ref)
             ldot_ref = np.where(stopped[:, None], 0.0, ldot_ref)
@@ -379,7 +414,8 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
             "force": np.stack(rec["force"], axis=1), "gain": np.stack(rec["gain"], axis=1),
             "offset": np.stack(rec["offset"], axis=1), "force_limited": np.stack(rec["held"], axis=1),
             "stroke_limited": stroke_limited, "engaged": np.stack(rec["engaged"], axis=1),
-            "stopped": stopped_steps, "stop_reason": stop_reason, "stop_time": stop_time}
+            "stopped": stopped_steps, "stop_reason": stop_reason, "stop_time": stop_time,
+            "at_bound": np.stack(rec["bound"], axis=1)}
 
 
 def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list[Scenario],
@@ -451,7 +487,7 @@ def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list
             "min_leg_length_m": float(lengths.min()),
             "max_leg_length_m": float(lengths.max()),
         })
-        m.update(reached(m, s, held, clamped, settings))
+        m.update(reached(m, s, held, clamped, rec["at_bound"][b], settings))
         out.append(RunResult(
             scenario=s.name, time=time, pose=matrix_to_pose(rec["p"][b], rec["R"][b]),
             pose_ref=references[b].pose, pose_mod=pose_mod[b], leg_lengths=lengths,
@@ -464,11 +500,12 @@ def simulate(robot: Robot, settings: ControlSettings, scenarios: Scenario | list
     return out
 
 
-def reached(metrics: dict, scenario: Scenario, held: np.ndarray, clamped: np.ndarray,
+def reached(metrics: dict, scenario: Scenario, held: np.ndarray, clamped: np.ndarray, at_bound: np.ndarray,
             settings: ControlSettings) -> dict:
     """{"reached": bool, "not_reached_reason": str or None}: did the run's force end within the
     2 % band of the reference force (the settling band), and if not, why (from what the run
-    recorded: stopped, strokes clamped, the force guard holding, no contact, pure impedance)."""
+    recorded: stopped, strokes clamped, the force loop at its offset bound, the force guard holding,
+    no contact, pure impedance)."""
     ref = metrics["reference_force_n"]
     final = metrics["final_force_n"]
     if scenario.reference is None:  # a replayed trajectory: its contact phases (contact_metrics)
@@ -494,6 +531,9 @@ def reached(metrics: dict, scenario: Scenario, held: np.ndarray, clamped: np.nda
     elif clamped[late].any():
         why = (f"the reference legs were held at their stroke limits over the final {scenario.final_window:g} s "
                f"(the platform cannot go deeper)")
+    elif at_bound[late].any():
+        why = (f"the force loop's modified reference is at its bound, {settings.force_control.max_offset * 1e3:g} mm "
+               f"past where the phase closed (force_control.max_offset_m): the surface is too soft for this force")
     elif held[late].any():
         why = f"the force guard held the reference over the final {scenario.final_window:g} s"
     elif scenario.control == "impedance":
