@@ -24,14 +24,17 @@ ROOT = Path(__file__).resolve().parent.parent
 #: Measured at pinning: impedance final-force error 0.00302 N; fuzzy 10 N |error| 1.56e-4 N
 #: (1.59e-4 N worst of the five surfaces), overshoot 2.8e-4 % (worst), settling 0.596 s after
 #: contact (0.638 s worst); fuzzy 5 N sine RMS 0.1026 N, 25.6-36.4 times below pure impedance.
+#: Re-pinned by replay (issue 12: the force loop's anchor, the reference's motion past the surface
+#: no longer moves the force): sine RMS 8.6e-5 N, 30400-43600 times below pure impedance; fuzzy
+#: 10 N settling 0.686 s (0.74 s worst).
 PINS = {
     "impedance_error_n": 0.0045,
     "fuzzy_error_n": 2.4e-4,
     "fuzzy_worst_error_n": 2.4e-4,
     "fuzzy_overshoot_pct": 4.5e-4,
     "fuzzy_settling_s": 0.96,
-    "sine_rms_n": 0.154,
-    "sine_ratio_min": 17.1,
+    "sine_rms_n": 1.3e-4,
+    "sine_ratio_min": 20000.0,
 }
 
 
