@@ -26,6 +26,7 @@ HANDLERS = {
     "process": "pipeline.process:run",
     "workspace": "pipeline.workspace_report:run",
     "replay": "pipeline.replay_run:run",
+    "sweep": "pipeline.sweep:run",
     "demo": "pipeline.demo:run",
     "view": "pipeline.view:run",
     "report": "pipeline.report:run",
@@ -110,6 +111,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the contact surface: a workspace table's z limit, or a height in mm about home "
                         "(default: the scenario's, else the workspace.csv beside the trajectory)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: out/replay/<scenario>)")
+
+    p = sub.add_parser("sweep", help="one scenario over a grid of surfaces, forces and motions, fuzzy beside pure impedance")
+    p.add_argument("scenario", help="scenario TOML, or a shipped scenario's name")
+    p.add_argument("--grid", action="append", metavar="KEY=START:STOP:N[:log]",
+                   help="a grid axis (repeatable): stiffness (N/m), surface_z (mm), force (N), sine_frequency (Hz), "
+                        "sine_amplitude (mm)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: out/sweep/<scenario>)")
 
     p = sub.add_parser("demo", help="run the whole chain on the sample in data/")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default: out/demo)")

@@ -191,3 +191,21 @@ def write_replay_recording(path, run: RobotRun, base_points: np.ndarray, platfor
     with recording(path, replay_blueprint(robot_legend_corners(run)), name=f"jawlab replay {name}".strip()) as rec:
         log_robot_run(rec, run, base_points, platform_points, notes=notes)
     return path
+
+
+def write_sweep_recording(path, table: dict, grid_columns: Sequence[str], figures: Sequence[str],
+                          heatmaps: Sequence[Path], name: str = "") -> Path:
+    """sweep.rrd: each run's grid values and figures as scalars over a `run` index (fuzzy and pure
+    impedance as two series), and the heatmap PNGs; complete or absent (recording.py)."""
+    path = Path(path)
+    controls = sorted(set(table["control"].tolist()))
+    with recording(path, None, name=f"jawlab sweep {name}".strip()) as rec:
+        for control in controls:
+            mine = table["control"] == control
+            index = [rr.TimeColumn("run", sequence=np.arange(int(mine.sum())))]
+            for column in list(grid_columns) + list(figures):
+                values = np.nan_to_num(np.asarray(table[column][mine], dtype=np.float64), nan=0.0)
+                send_scalars(rec, f"sweep/{control}/{column}", index, values)
+        for png in heatmaps:
+            rec.log(f"sweep/heatmaps/{Path(png).stem}", rr.EncodedImage(path=png), static=True)
+    return path

@@ -119,20 +119,20 @@ def test_a_motion_the_legs_cannot_follow_is_refused_before_the_run(robot, settin
         simulate(robot, settings, step(fuzzy_10n, 10.0, 1000.0, target=0.070, ramp=0.05).with_surface(z=0.2))
 
 
-def test_a_run_that_leaves_the_limits_is_stopped_and_says_so(robot, settings, fuzzy_10n, tmp_path, data_dir):
-    # No stroke margin: the reference legs may go right to the stroke maximum, and the platform's
-    # lag behind a fast rise carries a leg past it
-    from replay.control import load_control
+def test_a_run_that_leaves_the_limits_is_stopped_and_says_so(fuzzy_10n, settings, tmp_path, data_dir):
+    # The reference stands still 1.5 mm below the surface: only the force loop moves the platform
+    # (its guarded approach at ~10 mm/s), which a robot whose legs top out at 5 mm/s cannot follow.
+    from replay.robot import load_robot
 
-    mine = tmp_path / "control.toml"
-    mine.write_text("[safety]\nstroke_margin_m = 0.0\n")
-    tight = load_control(mine)
-    s = step(fuzzy_10n, 10.0, 1000.0, target=0.1388, ramp=0.35, duration=1.0).with_surface(z=0.2)
-    r = simulate(robot, tight, s)[0]
+    slow = tmp_path / "robot.toml"
+    slow.write_text((data_dir / "robot.toml").read_text().replace("max_speed_m_s = 0.25", "max_speed_m_s = 0.005"))
+    robot = load_robot(slow)
+    s = step(fuzzy_10n, 10.0, 1000.0, target=0.100, ramp=0.0, duration=1.0).with_surface(z=0.1015)
+    r = simulate(robot, settings, s)[0]
     m = r.metrics
-    assert m["stopped"] and "outside its stroke" in m["stop_reason"] and not m["reached"], m["stop_reason"]
+    assert m["stopped"] and "beyond its 5 mm/s" in m["stop_reason"] and not m["reached"], m["stop_reason"]
     stop = int(round(m["stopped_at_s"] / m["time_step_s"]))
     assert r.stopped_steps[stop:].all() and not r.stopped_steps[:stop].any()
     assert "stopped" in m["not_reached_reason"]
-    # the legs are held where they were: they stay within 0.1 mm of the stroke from then on
-    assert r.leg_lengths[stop:].max() < robot.stroke_max + 1e-4
+    # the legs are held where they were when it stopped (within 0.1 mm from then on)
+    assert np.abs(r.leg_lengths[stop:] - r.leg_lengths[stop]).max() < 1e-4
