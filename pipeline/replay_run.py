@@ -292,6 +292,14 @@ def run(args) -> int:
     result = replay(args.scenario, getattr(args, "trajectory", None), getattr(args, "out", None),
                     getattr(args, "surface", None))
     print(result.report)
+    import sys
+
+    m = result.metrics
+    if m.get("stopped"):
+        print(f"jawlab replay: warning: the robot was stopped at {m['stopped_at_s']:.3f} s: {m['stop_reason']}",
+              file=sys.stderr)
+    if m.get("reached") is False:
+        print(f"jawlab replay: warning: reached: false: {m['not_reached_reason']}", file=sys.stderr)
     parquet, metrics, rrd = result.files
     print(f"written: {parquet}, {metrics}, {rrd}")
     print(open_hint(rrd))

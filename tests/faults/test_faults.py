@@ -173,7 +173,7 @@ FAULTS: list[Fault] = [
     Fault("replay-scenario-table-as-value", [R, "{w}/s.toml", "--out", "{prev_replay}"],
           text("s.toml", 'name = "x"\ncontrol = "fuzzy"\nduration_s = 1.0\nforce = 5\n'),
           ("s.toml", "force"), guard="prev_replay"),
-    Fault("replay-out-is-a-file", [R, "{scenario}", "--out", "{w}/f"], text("f", "x"), ("f", "is a file"), xfail="replay: ResultSet / strict reading not yet adopted"),
+    Fault("replay-out-is-a-file", [R, "{scenario}", "--out", "{w}/f"], text("f", "x"), ("f", "is a file")),
     Fault("replay-trajectory-absent", [R, "{scenario}", "--trajectory", "{w}/absent.parquet", "--out",
                                        "{prev_replay}"], None, ("absent.parquet",), guard="prev_replay"),
     Fault("replay-trajectory-not-parquet", [R, "{scenario}", "--trajectory", "{w}/t.parquet", "--out",

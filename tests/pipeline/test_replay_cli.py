@@ -200,3 +200,14 @@ def test_bad_names_and_outputs_fail_before_the_simulation(tmp_path, data_dir, ca
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and expected in err, err
     assert replay.simulate.simulate is not no_simulation
+
+
+def test_a_run_that_misses_its_reference_says_so_on_stderr_and_in_the_metrics(tmp_path, data_dir, capsys):
+    text = (data_dir / "scenarios" / "impedance-10N.toml").read_text().replace("duration_s = 30.0", "duration_s = 3.0")
+    scen = tmp_path / "s.toml"
+    scen.write_text(text)
+    assert run_cli(scen, "--out", tmp_path / "run") == 0
+    err = capsys.readouterr().err
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["reached"] is False and "pure impedance" in metrics["not_reached_reason"]
+    assert "reached: false" in err and "pure impedance" in err
