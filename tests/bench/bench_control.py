@@ -18,7 +18,7 @@ from replay.fuzzy import evaluate, evaluate_batch
 from replay.robot import load_robot
 from replay.scenario import load_scenario
 from replay.simulate import simulate
-from pipeline.paths import DATA_DIR
+from jawcore.paths import DATA_DIR
 from tests.bench.common import Row, rate_row
 
 
@@ -79,6 +79,25 @@ def bench(repeats: int) -> list[Row]:
             sim.compute()
             sim.output[out_name]
 
+    e_np, r_np = _inputs(2000, seed=5)
+    grid_np = system.gain.universe
+
+    def numpy_one():  # the honest peer: plain numpy Mamdani on the sampled universe, one pair at a time
+        from replay.fuzzy import memberships
+
+        masks = system._np.rule_masks
+        out_mu = memberships(system.gain, grid_np)  # (G, T)
+        for a, b in zip(e_np, r_np):
+            me = memberships(system.error, np.array([a]))[0]
+            mr = memberships(system.rate, np.array([b]))[0]
+            strength = np.minimum(me[:, None], mr[None, :])
+            cut = np.array([strength[m].max() if m.any() else 0.0 for m in masks])
+            agg = np.max(np.minimum(out_mu, cut[None, :]), axis=1)
+            float(np.sum(agg * grid_np) / np.sum(agg))
+
+    rows.append(_interleaved_row("fuzzy block, one at a time, beside plain numpy", ours_one, e1.size, numpy_one,
+                                 e_np.size, "plain numpy one at a time", "eval/s", repeats,
+                                 note="peer: min/max over the sampled universe, discrete centroid"))
     rows.append(_interleaved_row("fuzzy block, one evaluation at a time", ours_one, e1.size, skfuzzy_one, e_sk.size,
                                  "skfuzzy compute()", "eval/s", repeats,
                                  note="Mamdani max-min, 7x7 rules, centroid on a 301-point output universe; "
@@ -95,7 +114,7 @@ def bench(repeats: int) -> list[Row]:
 
     batched = _interleaved_row("fuzzy block, batched (100k inputs)", lambda: evaluate_batch(system, eb, rb), eb.size,
                                skfuzzy_array, eb_sk.size, "skfuzzy array input", "eval/s", repeats)
-    batched.note = (f"{batched.ours / rows[0].peer:.3g}x skfuzzy one at a time" if rows[0].peer else "")
+    batched.note = (f"{batched.ours / rows[1].peer:.3g}x skfuzzy one at a time" if rows[1].peer else "")
     rows.append(batched)
 
     # --- the closed loop -----------------------------------------------------------------------------
@@ -116,10 +135,32 @@ def bench(repeats: int) -> list[Row]:
                     statistics.median(cpu["peer"]), peer_name, True, (min(cpu["ours"]), max(cpu["ours"])),
                     f"load average {os.getloadavg()[0]:.1f} at the end"))
 
-    variants = [scenario, scenario.with_surface(stiffness=700.0), scenario.with_surface(stiffness=1300.0),
-                scenario.with_surface(z=0.1014), scenario.with_surface(z=0.1026)]
-    rows.append(rate_row("closed loop, 5 runs in one call (per run)", lambda: simulate(robot, settings, variants),
-                         scenario.duration * len(variants), "sim s / wall s", repeats,
-                         peer_fn=lambda: simulate(robot, settings, variants, batched=True),
-                         peer_name="the same step vectorised", note="the +-30 % k_ez / z_e variants"))
+    # MuJoCo at the product's own step: does it hold, and at what cost per simulated second
+    from replay.plant import SimulationDiverged  # noqa: F401 - MuJoCo's blow-up is a NaN state, checked below
+
+    same = dataclasses.replace(scenario, duration=1.0, final_window=0.1)
+
+    def mujoco_same():
+        out = mujoco_closed_loop(robot, settings, same, dt=settings.time_step)
+        return bool(np.all(np.isfinite(out["force"])) and np.abs(out["force"]).max() < 1e3)
+
+    stable = mujoco_same()
+    wall_same, _ = _interleaved(lambda: simulate(robot, settings, same), same.duration, mujoco_same, same.duration,
+                                repeats)
+    rows.append(Row(f"closed loop beside MuJoCo at the same {settings.time_step * 1e3:g} ms step",
+                    statistics.median(wall_same["ours"]), "sim s / wall s", statistics.median(wall_same["peer"]),
+                    f"MuJoCo {settings.time_step * 1e3:g} ms, PID in Python", True,
+                    (min(wall_same["ours"]), max(wall_same["ours"])),
+                    "MuJoCo at this step: " + ("stable" if stable else "diverges (its largest stable step is the "
+                                               "0.5 ms row above)")))
+
+    # The sweep's batches: 100 runs of the 4 s step in one closed loop, beside the same runs one at a time
+    grid = [dataclasses.replace(scenario, force_ref=f).with_surface(stiffness=k)
+            for f in np.linspace(1.0, 20.0, 10) for k in np.geomspace(300.0, 3000.0, 10)]
+    few = grid[:5]
+    rows.append(rate_row("sweep: 100 runs of 4 s in one batch (runs/s)", lambda: simulate(robot, settings, grid),
+                         len(grid), "runs/s", max(1, repeats // 3),
+                         peer_fn=lambda: [simulate(robot, settings, s) for s in few], peer_count=len(few),
+                         peer_name="the same runs one at a time",
+                         note="1000 runs in <= 60 s needs >= 16.7 runs/s"))
     return rows
