@@ -112,9 +112,10 @@ FIGURES = [
                      f"{m['fuzzy_overshoot_pct']:.0f} %, settled {m['nominal_settling_s']:.2f} s after contact, "
                      f"also at k_ez and z_e ±30 % |"),
     Figure("`jawlab replay data/scenarios/fuzzy-5N-sine.toml`", fuzzy_sine,
-           lambda m: f"| fuzzy 5 N with sinusoid (Fig. 14) | RMS error {m['sine_rms_n']:.3f} N "
-                     f"({m['sine_pct']:.1f} %), {m['sine_ratio_min']:.0f}-{m['sine_ratio_max']:.0f} times below "
-                     f"pure impedance |"),
+           lambda m: f"| fuzzy 5 N with sinusoid (Fig. 14) | RMS error {m['sine_rms_n']:.1e} N "
+                     f"({m['sine_pct']:.4f} %), {m['sine_ratio_min']:.0f}-{m['sine_ratio_max']:.0f} times below "
+                     f"pure impedance (the reference stays past the surface, where its motion is ignored by "
+                     f"design: docs/replay.md) |"),
 ]
 
 

@@ -51,14 +51,15 @@ def pauses(t: np.ndarray) -> list[tuple[int, int]]:
     return phase_runs((t < REST) | (ph >= OPENING + CLOSING))
 
 
-def replay(robot, settings, data_dir, poses, stiffness=1000.0):
+def replay(robot, settings, data_dir, poses, stiffness=1000.0, above=0.0):
     """One batched run per pose trajectory (sampled at 100 Hz like a processed recording), the
-    surface at home + the trajectory's max z, as chewing-replay.toml sets it from the workspace."""
+    surface at home + the trajectory's max z, as chewing-replay.toml sets it from the workspace
+    (or `above` m higher)."""
     t = np.arange(0.0, REST + CYCLES * PERIOD + 1e-9, 0.01)
     refs = [trajectory_reference(robot, t, pose(t), settings.time_step) for pose in poses]
     base = load_scenario(data_dir / "scenarios" / "chewing-replay.toml")
     stiff = stiffness if isinstance(stiffness, list) else [stiffness] * len(poses)
-    scens = [dataclasses.replace(base.with_surface(z=robot.home_position[2] + pose(t)[:, 2].max(), stiffness=k),
+    scens = [dataclasses.replace(base.with_surface(z=robot.home_position[2] + pose(t)[:, 2].max() + above, stiffness=k),
                                  duration=float(refs[0].time[-1])) for pose, k in zip(poses, stiff)]
     return simulate(robot, settings, scens, references=refs), base
 
@@ -156,12 +157,9 @@ def test_closings_that_vary_or_stop_short_still_press(robot, settings, data_dir)
 def test_a_jaw_that_never_reaches_the_surface_does_not_touch_it(robot, settings, data_dir):
     # The surface 4 mm above every closing (beyond the engage distance): position control only,
     # and the run says why (the closings between openings, all short of the surface).
-    def short(t):
-        pose = chewing(t)
-        pose[0, 2] = 0.004  # the workspace's max z: one sample, 4 mm above the rest
-        return pose
-
-    results, _ = replay(robot, settings, data_dir, [short])
+    # (A workspace whose max z is one sample 4 mm above the rest would be a jump the legs cannot
+    # make, refused before the run: the surface is put there directly.)
+    results, _ = replay(robot, settings, data_dir, [chewing], above=0.004)
     r = results[0]
     assert not r.force[r.time > 0.05].any()
     assert r.metrics["short_closing_count"] == CYCLES - 1  # the last pause ends the record: no opening after it

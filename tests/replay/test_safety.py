@@ -84,7 +84,7 @@ def test_no_overshoot_for_any_reference_surface_or_approach(robot, settings, fuz
         assert m["settling_time_vs_reference_s"] is not None and m["settling_time_vs_reference_s"] <= 1.5
         overshoot.append(m["overshoot_vs_reference_pct"])
     assert len(overshoot) == len(cases) - 6
-    assert max(overshoot) <= 0.005  # % (the issue asks <= 5 %; measured 0.0025 %)
+    assert max(overshoot) <= 0.003  # % (the issue asks <= 5 %; measured 0.0019 %)
 
 
 def test_the_sinusoid_is_tracked_at_chewing_rates(robot, settings, data_dir):
