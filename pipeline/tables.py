@@ -139,7 +139,20 @@ def pose_from_frame(table: pd.DataFrame, source: str = "jaw pose table") -> tupl
     absent = [c for c in POSE_COLUMNS if c not in table.columns]
     if absent:
         raise InputError(f"{source}: missing columns {', '.join(absent)}")
+    for column in POSE_COLUMNS:
+        check_numbers(table[column], source)
     return table["time_s"].to_numpy(dtype=float), pose_from_columns(table)
+
+
+def check_numbers(column: pd.Series, source: str) -> None:
+    """InputError naming `source`, the column and the first cell (row from 1) that is not a number."""
+    if pd.api.types.is_numeric_dtype(column) and not pd.api.types.is_bool_dtype(column):
+        return
+    parsed = pd.to_numeric(column, errors="coerce")
+    bad = np.flatnonzero(parsed.isna().to_numpy() & column.notna().to_numpy())
+    row = int(bad[0]) if bad.size else 0
+    raise InputError(f"{source}: column {column.name}, row {row + 1}: {column.iloc[row]!r} is "
+                     f"{'text' if isinstance(column.iloc[row], str) else column.dtype}, not a number")
 
 
 def write_jaw_pose(path: str | os.PathLike, time_s: np.ndarray, pose: np.ndarray,

@@ -319,14 +319,13 @@ FAULTS: list[Fault] = [
                                                 "{prev_replay}"],
           lambda w, g: __import__("pandas").DataFrame({"time_s": ["0", "x"], **{c: [0.0, 0.0] for c in (
               "x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg")}}).to_parquet(w / "t.parquet"),
-          ("t.parquet",), guard="prev_replay", xfail="replay: trajectory columns not yet checked for numbers"),
+          ("t.parquet", "column time_s, row 2: 'x'"), guard="prev_replay"),
     # --- robot: a misspelt key, a table nobody reads -----------------------------------------
     Fault("robot-misspelt-key", ["robot", "--robot", "{w}/r.toml"],
           data_text("robot.toml", replace=("joint_max_angle_deg", "joint_max_angel_deg"), name="r.toml"),
-          ("r.toml", "joint_max_angel_deg", "did you mean"), xfail="replay: strict robot.toml not yet on main"),
+          ("r.toml", "joint_max_angle_deg", "found 'base.joint_max_angel_deg'")),
     Fault("robot-extra-table", ["robot", "--robot", "{w}/r.toml"],
-          data_text("robot.toml", append="\n[extra]\nx = 1\n", name="r.toml"), ("r.toml", "extra"),
-          xfail="replay: strict robot.toml not yet on main"),
+          data_text("robot.toml", append="\n[extra]\nx = 1\n", name="r.toml"), ("r.toml", "unknown table 'extra'")),
     # --- view --------------------------------------------------------------------------------
     Fault("view-absent", ["view", "{w}/absent.rrd"], None, ("absent.rrd",)),
 ]

@@ -133,7 +133,6 @@ def test_process_interrupted(tmp_path):
     assert outcomes["old"] and outcomes["new"], outcomes
 
 
-@pytest.mark.skip(reason="replay: replay does not write its outputs as one ResultSet yet (remove this mark when it does)")
 def test_replay_interrupted(tmp_path):
     from jawcore.paths import data_file
 
