@@ -344,14 +344,21 @@ def short_closings(gap: np.ndarray, closed: np.ndarray, opening: float) -> np.nd
     closed (N,) bool. A closing is a local minimum of the gap with a prominence of at least
     `opening` (m); it is short if it lies outside the closed phases.
     """
-    from scipy.signal import find_peaks
-
     gap = np.asarray(gap, dtype=float)
-    if gap.size < 3 or opening <= 0:
+    if gap.size < 3 or opening <= 0 or not _falls_then_rises(gap):
         return np.zeros(0)
+    from scipy.signal import find_peaks  # here: its import is ~0.6 s of a 4 s step's replay, which has no closing
+
     peaks, _ = find_peaks(-gap, prominence=opening)
     peaks = peaks[~np.asarray(closed, dtype=bool)[peaks]]
     return gap[peaks]
+
+
+def _falls_then_rises(x: np.ndarray) -> bool:
+    """Whether x (N,) falls somewhere and rises somewhere after that: without it x has no local minimum."""
+    d = np.diff(x)
+    falls = np.flatnonzero(d < 0)
+    return bool(falls.size) and bool((d[falls[0]:] > 0).any())
 
 
 def finite_or_none(value):

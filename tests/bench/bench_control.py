@@ -19,7 +19,7 @@ from replay.robot import load_robot
 from replay.scenario import load_scenario
 from replay.simulate import simulate
 from jawcore.paths import DATA_DIR
-from tests.bench.common import Row, rate_row
+from tests.bench.common import Row
 
 
 def _inputs(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -158,9 +158,51 @@ def bench(repeats: int) -> list[Row]:
     grid = [dataclasses.replace(scenario, force_ref=f).with_surface(stiffness=k)
             for f in np.linspace(1.0, 20.0, 10) for k in np.geomspace(300.0, 3000.0, 10)]
     few = grid[:5]
-    rows.append(rate_row("sweep: 100 runs of 4 s in one batch (runs/s)", lambda: simulate(robot, settings, grid),
-                         len(grid), "runs/s", max(1, repeats // 3),
-                         peer_fn=lambda: [simulate(robot, settings, s) for s in few], peer_count=len(few),
-                         peer_name="the same runs one at a time",
-                         note="1000 runs in <= 60 s needs >= 16.7 runs/s"))
+    wall_sw, cpu_sw = _interleaved(lambda: simulate(robot, settings, grid), len(grid),
+                                   lambda: [simulate(robot, settings, s) for s in few], len(few), max(1, repeats // 3))
+    for clock, rates, unit in (("wall", wall_sw, "runs/s"), ("CPU time", cpu_sw, "runs/CPU s")):
+        rows.append(Row(f"sweep: 100 runs of 4 s in one batch, by {clock}", statistics.median(rates["ours"]), unit,
+                        statistics.median(rates["peer"]), "the same runs one at a time", True,
+                        (min(rates["ours"]), max(rates["ours"])),
+                        "1000 runs in <= 60 s needs >= 16.7 runs/s" if clock == "wall"
+                        else f"load average {os.getloadavg()[0]:.1f} at the end"))
+    rows.extend(_replay_command_rows(repeats))
+    return rows
+
+
+def _replay_command_rows(repeats: int) -> list[Row]:
+    """`jawlab replay fuzzy-10N` as a whole command (a fresh Python: imports, the 4 s simulation,
+    writing its three files), beside a fresh Python that only imports the libraries it cannot do
+    without (numpy, pandas, pyarrow, rerun, scipy.spatial): wall seconds and the child's CPU seconds."""
+    import resource
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    command = "import sys; from pipeline.cli import main; sys.exit(main(sys.argv[1:]))"
+    imports = "import numpy, pandas, pyarrow.parquet, rerun, scipy.spatial.transform"
+
+    def timed(code: str, *args: str) -> tuple[float, float]:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", code, *args], cwd=root, check=True, capture_output=True)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+    ours, peer = [], []
+    with tempfile.TemporaryDirectory(prefix="bench-replay-") as tmp:
+        for k in range(repeats + 1):  # the first of each warms the file cache
+            ours.append(timed(command, "replay", "fuzzy-10N", "--out", f"{tmp}/r{k}"))
+            peer.append(timed(imports))
+    ours, peer = ours[1:], peer[1:]
+    rows = []
+    for i, clock in enumerate(("wall", "CPU time")):
+        o = [t[i] for t in ours]
+        rows.append(Row(f"jawlab replay fuzzy-10N (4 s step) as a command, {clock}", statistics.median(o), "s",
+                        statistics.median(t[i] for t in peer), "its libraries' imports alone", False,
+                        (min(o), max(o)), "target <= 1 s wall, imports and writing included" if i == 0
+                        else f"load average {os.getloadavg()[0]:.1f} at the end"))
     return rows
