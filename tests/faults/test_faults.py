@@ -320,6 +320,13 @@ FAULTS: list[Fault] = [
           lambda w, g: __import__("pandas").DataFrame({"time_s": ["0", "x"], **{c: [0.0, 0.0] for c in (
               "x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg")}}).to_parquet(w / "t.parquet"),
           ("t.parquet", "column time_s, row 2: 'x'"), guard="prev_replay"),
+    # --- sweep -------------------------------------------------------------------------------
+    Fault("sweep-grid-misspelt-key", ["sweep", "fuzzy-10N", "--grid", "stifness=300:3000:3", "--out", "{w}/o"], None,
+          ("--grid", "stifness", "did you mean 'stiffness'")),
+    Fault("sweep-grid-no-points", ["sweep", "fuzzy-10N", "--grid", "force=1:20:0", "--out", "{w}/o"], None,
+          ("--grid", "N must be >= 1")),
+    Fault("sweep-out-is-a-file", ["sweep", "fuzzy-10N", "--grid", "force=1:20:2", "--out", "{w}/f"], text("f", "x"),
+          ("f", "is a file")),
     # --- robot: a misspelt key, a table nobody reads -----------------------------------------
     Fault("robot-misspelt-key", ["robot", "--robot", "{w}/r.toml"],
           data_text("robot.toml", replace=("joint_max_angle_deg", "joint_max_angel_deg"), name="r.toml"),
