@@ -356,6 +356,7 @@ class ForceLoop:
         self.e, self.de = z.copy(), z.copy()  # the filter's state, relative to its base
         self.anchor, self.danchor = z.copy(), z.copy()
         self.anchored = np.zeros(B, dtype=bool)
+        self.paced = np.zeros(B, dtype=bool)  # the anchor moved at the approach limit in the last step
         self.zeta_ref_prev = self.dzeta_ref_prev = self.base = self.dbase = None
         self.zeta_free = np.full(B, -math.inf)  # the last contact-point height seen out of contact
         self.touched = np.zeros(B, dtype=bool)
@@ -388,7 +389,10 @@ class ForceLoop:
         gain = self.gain
         if control.any():
             pushing = control & contact
-            rate_g = np.where(pushing, 0.0, self.approach_rate / safe_ref)
+            # Out of contact G grows only where the anchor is not itself paced at the approach limit:
+            # both at once met the surface about twice as fast as paced (1 N on 1.5-2.3 kN/m: ~19
+            # mm/s instead of 11, overshooting 3-8.5 %).
+            rate_g = np.where(pushing | self.paced, 0.0, self.approach_rate / safe_ref)
             if pushing.any():
                 e = (force_ref - force) / (self.system.error.scale * safe_ref)
                 r = self.rate / (self.system.rate.scale * safe_ref)
@@ -426,6 +430,7 @@ class ForceLoop:
         new = np.minimum(target, reach)
         new = np.where(self.fuzzy, np.maximum(anchor, new), new)
         danchor = np.where(new == zeta_ref, dzeta_ref, np.where(new == reach, self.approach_limit, 0.0))
+        self.paced = closed & (new == reach) & (new != zeta_ref) & (new > anchor)
         anchor = np.where(closed, new, anchor)
         danchor = np.where(closed, danchor, 0.0)
         base = np.where(closed, anchor, zeta_ref)

@@ -87,8 +87,6 @@ def test_no_overshoot_for_any_reference_surface_or_approach(robot, settings, fuz
     assert max(overshoot) <= 0.003  # % (the issue asks <= 5 %; measured 0.0019 %)
 
 
-@pytest.mark.xfail(strict=True, reason="replay: 1 N on 1.5-2.3 kN/m overshoots 3-8.5 % (issue 12 asks <= 5 %): the "
-                                       "first approach meets the surface at ~19 mm/s, not the paced 11 mm/s")
 def test_no_overshoot_for_a_small_force_between_the_grid_stiffnesses(robot, settings, fuzzy_10n):
     # `jawlab sweep fuzzy-10N --grid stiffness=300:3000:25:log --grid force=1:20:20` found 1 N on
     # 1.5-2.3 kN/m overshooting 3-8.5 % (the first approach met the surface at ~19 mm/s: the anchor
@@ -97,8 +95,7 @@ def test_no_overshoot_for_a_small_force_between_the_grid_stiffnesses(robot, sett
     cases = [dataclasses.replace(fuzzy_10n, force_ref=F).with_surface(stiffness=k)
              for F in (1.0, 2.0) for k in np.geomspace(1400.0, 2400.0, 6)]
     overshoot = [r.metrics["overshoot_vs_reference_pct"] for r in simulate(robot, settings, cases)]
-    assert max(overshoot) <= 5.0  # % (the issue's bound; measured 8.5 %, 0.0018 % with G held while the
-    # anchor moves before the first contact, which slowed the 10 N step past the RK4 and MuJoCo checks)
+    assert max(overshoot) <= 0.003  # % (the issue asks <= 5 %; measured 0.0018 %, 8.5 % before)
 
 
 def test_the_sinusoid_is_tracked_at_chewing_rates(robot, settings, data_dir):
