@@ -11,11 +11,12 @@ import json
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from capture.c3d import read_c3d
 from pipeline import cli, tables
 from pipeline.files import parquet_metadata
+from tests.pipeline.kabsch_oracle import align as _align
+from tests.pipeline.kabsch_oracle import procrustes as _procrustes
 
 SKULL = ["LFHD", "RFHD", "LBHD", "RBHD"]
 MANDIBLE = ["C7", "CLAV", "STRN", "T10"]
@@ -29,21 +30,6 @@ def _marker_set(skull, mandible) -> str:
     for body, names in (("skull", skull), ("mandible", mandible)):
         lines += [f'[[marker]]\nname = "{n}"\nbody = "{body}"' for n in names]
     return "\n".join(lines) + "\n"
-
-
-def _align(template, points):
-    """Rotation (scipy) that carries template (K, 3) onto points (K, 3), both about their centroids."""
-    rot, _ = Rotation.align_vectors(points - points.mean(0), template - template.mean(0))
-    return rot
-
-
-def _procrustes(frames, iterations=5):
-    """Mean shape (K, 3) of (F, K, 3) frames, in the first frame's coordinates (generalised Procrustes)."""
-    template = frames[0]
-    for _ in range(iterations):
-        back = [_align(template, f).inv().apply(f - f.mean(0)) + template.mean(0) for f in frames]
-        template = np.mean(back, axis=0)
-    return template
 
 
 @pytest.fixture(scope="module")
