@@ -101,25 +101,36 @@ def kabsch_one(reference: np.ndarray, measured: np.ndarray, weights: np.ndarray,
     measured (M, 3), weights (M,) >= 0; R (3, 3), t (3,), NaN when degenerate (the same policy)."""
     w = np.asarray(weights, dtype=float)
     a, b = reference, measured
-    finite = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
+    # A NaN or inf coordinate of either set makes the row's sum non-finite: one test for both.
+    finite = np.isfinite(a.sum(axis=1) + b.sum(axis=1))
     if not finite.all():
         w = np.where(finite, w, 0.0)
         a, b = np.where(finite[:, None], a, 0.0), np.where(finite[:, None], b, 0.0)
-    if (w < 0).any():
+    if w.size and w.min() < 0:
         raise ValueError("weights must be non-negative")
-    nan = (np.full((3, 3), np.nan), np.full(3, np.nan))
-    if (w > 0).sum() < min_markers:
-        return nan
+    if np.count_nonzero(w) < min_markers:
+        return _no_pose()
     wn = w / w.sum()
     ca, cb = wn @ a, wn @ b
     cov = ((a - ca) * w[:, None]).T @ (b - cb)  # sum_m w a0 b0^T, as in `kabsch`
     u, s, vt = np.linalg.svd(cov)
     if not s[1] > COLLINEAR_RATIO * max(s[0], 1e-300):
-        return nan
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    vt[2] *= d
+        return _no_pose()
     R = vt.T @ u.T
+    if _det3(R) < 0:  # a mirror: R = V diag(1, 1, -1) U^T
+        vt[2] *= -1.0
+        R = vt.T @ u.T
     return R, cb - R @ ca
+
+
+def _no_pose() -> tuple[np.ndarray, np.ndarray]:
+    return np.full((3, 3), np.nan), np.full(3, np.nan)
+
+
+def _det3(m: np.ndarray) -> float:
+    """Determinant of one 3 x 3 matrix in plain floats (np.linalg.det's call costs more than the sum)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def apply(rotation: np.ndarray, translation: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -169,9 +180,13 @@ def mean_shape(measured: np.ndarray, frames: np.ndarray | None = None, iteration
     for _ in range(iterations):
         # Markers not yet in the template (absent in the first frame) are filled by the fit.
         kept = np.flatnonzero(keep)
-        rotation, translation = kabsch(template, x[kept], min_markers=min_markers)
+        xk = x if kept.size == len(x) else x[kept]  # (no copy while every frame is kept)
+        rotation, translation = kabsch(template, xk, min_markers=min_markers)
         good = ~np.isnan(rotation[:, 0, 0])
-        back = np.einsum("fji,fmj->fmi", rotation[good], x[kept][good] - translation[good, None, :])
+        if good.all():
+            back = np.einsum("fji,fmj->fmi", rotation, xk - translation[:, None, :])
+        else:
+            back = np.einsum("fji,fmj->fmi", rotation[good], xk[good] - translation[good, None, :])
         if outlier_factor is not None:
             residual = np.sqrt(np.nanmean(((back - template) ** 2).sum(axis=-1), axis=-1))
             limit = outlier_factor * max(float(np.median(residual)), 1e-9)

@@ -68,6 +68,35 @@ def test_reflection_is_never_returned():
     assert np.linalg.det(R[0]) == pytest.approx(1.0)
 
 
+def test_one_frame_fit_matches_scipy_align_vectors():
+    """kabsch_one (the tracker's per-frame fit): scipy's weighted fit on the markers seen, a NaN or
+    infinite marker weighing nothing, a mirrored cloud giving a rotation, degenerate frames NaN."""
+    rng = np.random.default_rng(4)
+    template = rng.normal(0, 0.04, (5, 3))
+    rot, trans, measured = _random_motion(rng, template, 40, noise_sd=1e-3)
+    measured[::4, 1] = np.nan
+    measured[1::4, 3, 0] = np.inf
+    mirrored = (template * [1, 1, -1]) + rng.normal(0, 1e-3, template.shape)
+    for f, points in enumerate([*measured, mirrored]):
+        w = rng.uniform(0.2, 2.0, 5)
+        R, t = rigid.kabsch_one(template, points, w)
+        seen = np.isfinite(points).all(axis=1)
+        a, b, ws = template[seen], points[seen], w[seen]
+        ca, cb = ws @ a / ws.sum(), ws @ b / ws.sum()
+        ref, _ = Rotation.align_vectors(b - cb, a - ca, weights=ws)
+        assert np.abs(R - ref.as_matrix()).max() < 1e-9, f
+        assert np.abs(t - (cb - ref.as_matrix() @ ca)).max() < 1e-9, f
+        assert np.linalg.det(R) == pytest.approx(1.0)
+    two = template.copy()
+    two[2:] = np.nan
+    line = np.array([[0, 0, 0], [0.05, 0, 0], [0.1, 0, 0]], float)
+    for ref_, points in ((template, two), (line, line + 0.01)):
+        R, t = rigid.kabsch_one(ref_, points, np.ones(len(points)))
+        assert np.isnan(R).all() and np.isnan(t).all()
+    with pytest.raises(ValueError):
+        rigid.kabsch_one(template, template, -np.ones(5))
+
+
 def test_mean_shape_recovers_the_template_from_noisy_moving_frames():
     rng = np.random.default_rng(4)
     template = rng.normal(0, 0.04, (4, 3))

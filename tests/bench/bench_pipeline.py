@@ -15,7 +15,8 @@ import numpy as np
 from scipy import ndimage
 
 from capture.markerset import load_marker_set
-from pipeline import filters, jaw, rigid
+from jawcore import rigid
+from pipeline import filters, jaw
 from pipeline.paths import DATA_DIR
 from tests.bench.common import Row, rate_row, run_times
 from tests.pipeline import synthetic
