@@ -30,6 +30,7 @@ HANDLERS = {
     "demo": "pipeline.demo:run",
     "view": "pipeline.view:run",
     "report": "pipeline.report:run",
+    "study": "pipeline.study:run",
 }
 
 
@@ -135,6 +136,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dir", type=Path, metavar="DIR", help="a folder of jawlab outputs (process, replay, study, demo)")
     p.add_argument("--out", type=Path, default=None, help="report folder (default: DIR/report)")
 
+    p = sub.add_parser("study", help="many recordings at once: parallel, resumable, on a Dask cluster; tables, report")
+    p.add_argument("study", type=Path, metavar="STUDY", help="a folder of inputs, or a study.toml (docs/study.md)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: STUDY/out, or out/ beside study.toml)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes on this machine (default: the cores)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on the Dask distributed scheduler at ADDRESS (e.g. tcp://head:8786) instead")
+    p.add_argument("--config", type=Path, default=None, help="processing TOML for every input (as process --config)")
+    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="a processing setting for every input (as process --set; repeatable)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="try again the inputs that failed on bad input though nothing about them changed")
     return parser
 
 

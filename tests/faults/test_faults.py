@@ -333,6 +333,20 @@ FAULTS: list[Fault] = [
           ("r.toml", "joint_max_angle_deg", "found 'base.joint_max_angel_deg'")),
     Fault("robot-extra-table", ["robot", "--robot", "{w}/r.toml"],
           data_text("robot.toml", append="\n[extra]\nx = 1\n", name="r.toml"), ("r.toml", "unknown table 'extra'")),
+    # --- study -------------------------------------------------------------------------------
+    Fault("study-absent", ["study", "{w}/absent"], None, ("absent", "no such file or folder")),
+    Fault("study-no-inputs", ["study", "{w}/d"], lambda w, g: (w / "d").mkdir(), ("d", "no inputs")),
+    Fault("study-toml-typo", ["study", "{w}/s.toml"],
+          lambda w, g: text("s.toml", f'[[input]]\npath = "{g["session"]}"\ngrup = "a"\n')(w, g),
+          ("s.toml", "grup", "group")),
+    Fault("study-setting-typo", ["study", "{w}/s.toml"],
+          lambda w, g: text("s.toml", f'[settings.filter]\nwindow_sample = 9\n[[input]]\npath = "{g["session"]}"\n')(w, g),
+          ("s.toml", "window_sample", "window_samples")),
+    Fault("study-jobs-zero", ["study", "{w}/s.toml", "--jobs", "0"],
+          lambda w, g: text("s.toml", f'[[input]]\npath = "{g["session"]}"\n')(w, g), ("--jobs", "at least 1")),
+    Fault("study-out-is-a-file", ["study", "{w}/s.toml", "--out", "{w}/f"],
+          lambda w, g: (text("s.toml", f'[[input]]\npath = "{g["session"]}"\n')(w, g), text("f", "x")(w, g)),
+          ("f", "is a file")),
     # --- view --------------------------------------------------------------------------------
     Fault("view-absent", ["view", "{w}/absent.rrd"], None, ("absent.rrd",)),
 ]

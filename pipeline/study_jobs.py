@@ -1,0 +1,169 @@
+"""Running a study's inputs: one task per input, in this process, on a local process pool
+(`--jobs N`) or on a Dask distributed cluster (`--scheduler ADDRESS`), the same function
+everywhere (`run_task`), so the outputs are the same whichever runs them.
+
+A task processes one input into its own result set (pipeline.process with `out`), inside
+the study's provenance scope, and returns an `Outcome`: what happened, the one-line
+reason of a failure, the seconds it took and the resume key of what it wrote. A failure
+never escapes a task: the others go on.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from jawcore import provenance
+from jawcore.errors import InputError
+
+
+@dataclass(frozen=True, kw_only=True)
+class Task:
+    """One input to process: where from, where to, with which settings (process's options)."""
+
+    id: str
+    source: Path
+    out: Path
+    config: Path | None = None
+    overrides: Mapping = field(default_factory=dict)
+    set: tuple[str, ...] = ()
+    threads: int | None = None          # per task (OpenCV, numba); None: as the worker allows
+    provenance: provenance.Provenance | None = None  # the study command's (line, time)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Outcome:
+    id: str
+    status: str                          # "processed", "failed"
+    reason: str = ""                     # a failure's one line
+    internal: bool = False               # a failure that is a bug (traceback in `detail`)
+    detail: str = ""
+    seconds: float = 0.0
+    key: str = ""                        # resume key of what was written
+
+
+def limit_threads(threads: int | None) -> None:
+    """Let one task use `threads` cores for OpenCV's and numba's pools: tasks side by side
+    on one machine otherwise each spread over every core and wait on each other."""
+    if threads is None:
+        try:
+            from distributed import get_worker
+
+            threads = max(1, (os.cpu_count() or 1) // max(get_worker().state.nthreads, 1))
+        except (ImportError, ValueError):
+            return
+    import cv2
+
+    cv2.setNumThreads(threads)
+    try:
+        import numba
+
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    except (ImportError, ValueError):
+        pass
+
+
+def settings_of(task: Task):
+    """The effective settings process() will use for the task (pipeline.process.process_settings)."""
+    from .process import process_settings
+
+    return process_settings(task.source, config=task.config, overrides=task.overrides, set=task.set)
+
+
+def current_key(task: Task) -> str:
+    """The resume key of the task's input and settings as they are now (no work done): made of
+    what process() records (process.provenance_fields) and the version."""
+    from .process import provenance_fields
+
+    record = provenance_fields(task.source, settings_of(task))
+    return provenance.resume_key(provenance.jawlab_version(), provenance.git_commit()[0],
+                                 provenance.digest(record["settings"]), [i["files"] for i in record["inputs"]])
+
+
+def _calibrate_first(source: Path) -> None:
+    """A session without calibration/cameras.toml is calibrated before its content is hashed
+    (as `jawlab process` would, inside), so the recorded hashes are those of what it used."""
+    if not source.is_dir():
+        return
+    from .session import load_session
+
+    session = load_session(source)
+    if not session.calibrated:
+        from .calibrate_session import calibrate
+
+        calibrate(session)
+
+
+def run_task(task: Task) -> Outcome:
+    """Process one input; never raises (a failure is an Outcome)."""
+    t0 = time.perf_counter()
+    try:
+        limit_threads(task.threads)
+        from .process import process
+
+        with provenance.scope(task.provenance):
+            _calibrate_first(task.source)
+            process(task.source, out=task.out, config=task.config, overrides=task.overrides, set=task.set)
+        return Outcome(id=task.id, status="processed", seconds=time.perf_counter() - t0, key=current_key(task))
+    except InputError as exc:
+        return Outcome(id=task.id, status="failed", reason=str(exc), seconds=time.perf_counter() - t0)
+    except Exception as exc:  # a bug: keep the traceback for the report, go on with the others
+        return Outcome(id=task.id, status="failed", reason=f"internal error: {exc.__class__.__name__}: {exc}",
+                       internal=True, detail=traceback.format_exc(), seconds=time.perf_counter() - t0)
+
+
+# --- where the tasks run ---------------------------------------------------------------------
+
+def run_here(tasks: Iterable[Task]) -> Iterator[Outcome]:
+    for task in tasks:
+        yield run_task(task)
+
+
+def run_pool(tasks: list[Task], jobs: int) -> Iterator[Outcome]:
+    """The tasks on `jobs` worker processes (spawned: a fresh interpreter, no inherited threads)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(run_task, t) for t in tasks]
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+
+
+def run_dask(tasks: list[Task], address: str) -> Iterator[Outcome]:
+    """The tasks on the Dask distributed scheduler at `address` (its workers must see the same
+    files at the same paths and have jawlab installed)."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise InputError("--scheduler needs Dask's distributed package: pip install 'jawlab[cluster]'") from None
+    try:
+        client = Client(address, timeout="20s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InputError(f"--scheduler {address}: cannot reach a Dask scheduler there ({exc})") from None
+    with client:
+        futures = client.map(run_task, tasks, pure=False, key=[f"jawlab-study-{t.id}-{os.getpid()}-{time.time_ns()}"
+                                                               for t in tasks])
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        except BaseException:
+            client.cancel(futures)
+            raise
+
+
+def runner(jobs: int, scheduler: str | None) -> Callable[[list[Task]], Iterator[Outcome]]:
+    """Where to run a list of tasks: Dask at `scheduler`, a pool of `jobs`, or here (one job,
+    or one task: a pool would only add its start-up)."""
+    if scheduler:
+        return lambda tasks: run_dask(tasks, scheduler)
+    return lambda tasks: run_pool(tasks, jobs) if jobs > 1 and len(tasks) > 1 else run_here(tasks)
