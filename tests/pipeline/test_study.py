@@ -217,7 +217,8 @@ def _assert_same_outputs(a: Path, b: Path) -> None:
     files_a, files_b = sorted(_files(a)), sorted(_files(b))
     assert files_a == files_b
     for name in files_a:
-        ca, cb = _content(a / name), _content(b / name)
+        # as text: NaN (a sample without a pose) equals NaN there, unlike in a list of floats
+        ca, cb = (json.dumps(_content(d / name), sort_keys=True, default=repr) for d in (a, b))
         if ca != cb:
             pytest.fail(f"{name} differs between {a} and {b}")
 
