@@ -218,7 +218,8 @@ def _assert_same_outputs(a: Path, b: Path) -> None:
     assert files_a == files_b
     for name in files_a:
         # as text: NaN (a sample without a pose) equals NaN there, unlike in a list of floats
-        ca, cb = (json.dumps(_content(d / name), sort_keys=True, default=repr) for d in (a, b))
+        # (the report names the folder it was made from: b's name is a's there)
+        ca, cb = (json.dumps(_content(d / name), sort_keys=True, default=repr).replace(str(d), "OUT") for d in (a, b))
         if ca != cb:
             pytest.fail(f"{name} differs between {a} and {b}")
 
