@@ -371,9 +371,7 @@ def process(source: str | Path | LoadedInput, *, out: str | Path | None = None, 
             return result
         # Every output records the settings and the inputs' content (jawcore.provenance); the inputs
         # are hashed after a calibration this run wrote into a session.
-        files_in = [] if isinstance(source, LoadedInput) else [source, *(p for p in (settings.markers, settings.labels,
-                                                                                      config) if p is not None)]
-        with provenance.scope(settings=settings.document(), inputs=provenance.inputs(*files_in)):
+        with provenance.scope(**provenance_fields(source, settings, config)):
             stage(f"writing {out}")
             write_outputs(result, result_set.root)
             if recording:
@@ -390,6 +388,15 @@ def process(source: str | Path | LoadedInput, *, out: str | Path | None = None, 
             result_set.abort()
         raise
     return dataclasses.replace(result, files=tuple(files))
+
+
+def provenance_fields(source, settings: ProcessSettings, config: str | Path | None = None) -> dict:
+    """What process's outputs record besides the run (jawcore.provenance.scope's fields): the
+    settings in full and the content of the input and of the files named by the options. A
+    study's resume key is made of the same (pipeline.study_jobs.current_key)."""
+    files = [] if isinstance(source, LoadedInput) else [
+        source, *(p for p in (settings.markers, settings.labels, config) if p is not None)]
+    return {"settings": settings.document(), "inputs": provenance.inputs(*files)}
 
 
 def _options(args) -> dict:

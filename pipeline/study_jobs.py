@@ -79,7 +79,7 @@ def current_key(task: Task) -> str:
     what process() records (process.provenance_fields) and the version."""
     from .process import provenance_fields
 
-    record = provenance_fields(task.source, settings_of(task))
+    record = provenance_fields(task.source, settings_of(task), task.config)
     return provenance.resume_key(provenance.jawlab_version(), provenance.git_commit()[0],
                                  provenance.digest(record["settings"]), [i["files"] for i in record["inputs"]])
 
