@@ -154,7 +154,8 @@ def run_dask(tasks: list[Task], address: str) -> Iterator[Outcome]:
         futures = client.map(run_task, tasks, pure=False, key=[f"jawlab-study-{t.id}-{os.getpid()}-{time.time_ns()}"
                                                                for t in tasks])
         try:
-            for future in as_completed(futures):
+            # this client's loop: it is not the default client (set_as_default=False above)
+            for future in as_completed(futures, loop=client.loop):
                 yield future.result()
         except BaseException:
             client.cancel(futures)

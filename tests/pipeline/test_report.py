@@ -30,6 +30,7 @@ from pipeline.report import REPORT_FILE
 from tests.pipeline import synthetic
 
 PLOT_BLUE = (31, 95, 168)  # report_figures.SMOOTH, the colour of every figure's main line
+CHROMIUM_TIMEOUT_S = 60  # COORD.md: headless Chromium always under a timeout (killed on expiry)
 
 
 @pytest.fixture(scope="module")
@@ -87,19 +88,25 @@ def test_the_page_needs_no_network_and_shows_what_the_files_hold(outputs):
 def _screenshot(page: Path, png: Path) -> np.ndarray:
     from matplotlib.image import imread
 
-    profile = png.parent / "chromium-profile"
-    # Its own session, so that a browser that never finishes is ended with all its processes.
+    profile = png.parent / "chromium-profile"  # a new empty one each time
+    # The machine's flags for headless Chromium (no background connections, which this closed
+    # network refuses many at a time); the normal scheduler, whatever this process inherited
+    # (a realtime policy made one spin unkillable); its own session, so that a browser that
+    # does not finish in time is ended with all its processes.
     proc = subprocess.Popen(
-        [shutil.which("chromium"), "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-         "--no-first-run", "--no-zygote", f"--user-data-dir={profile}", "--hide-scrollbars",
+        [shutil.which("chromium"), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--disable-dev-shm-usage", f"--user-data-dir={profile}", "--hide-scrollbars",
          "--window-size=1200,8000", f"--screenshot={png}", page.as_uri()],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=lambda: os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0)))
     try:
-        _, err = proc.communicate(timeout=300)
+        _, err = proc.communicate(timeout=CHROMIUM_TIMEOUT_S)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.communicate()
-        pytest.skip("headless Chromium did not finish a screenshot in 300 s on this machine (overloaded?)")
+        pytest.skip(f"headless Chromium did not finish a screenshot in {CHROMIUM_TIMEOUT_S} s on this machine "
+                    "(overloaded?)")
     assert png.is_file(), err[-2000:]
     return (imread(png)[..., :3] * 255).round().astype(int)
 

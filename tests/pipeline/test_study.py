@@ -8,7 +8,7 @@ run), listed in a study.toml with two groups. One sequence of runs, each checked
 3. one session's settings edited: only it is processed again;
 4. --jobs 2, and --scheduler on a 2-worker dask LocalCluster, into fresh folders: the
    outputs equal the --jobs 1 ones in every field but the timing ones (when and how the
-   run was started, seconds taken).
+   run was started, seconds taken) and the report's naming of its own folder.
 How long each run takes is `make bench`'s (tests/bench/bench_study.py), not a test's.
 """
 
@@ -151,7 +151,7 @@ def test_the_outputs_record_the_installed_version_and_the_study_command(runs, se
     record = json.loads(parquet_metadata(runs.out / "S2" / "jaw_pose.parquet")["provenance"])
     assert record["jawlab_version"] == version("jawlab")
     assert record["command"] == "study" and record["command_line"][:2] == ["jawlab", "study"]
-    assert record["settings"]["processing"]["filter"]["window_samples"] == 7  # after run 3's edit
+    assert record["settings"]["processing"]["window_samples"] == 7  # after run 3's edit
 
 
 def test_a_second_run_rewrites_nothing(runs, sequence):
@@ -188,7 +188,9 @@ def _json_text(text: str):
 
 def _content(path: Path):
     """What a file holds, its timing fields left out (provenance.RUN_FIELDS, seconds, the
-    manifest's written_at, the recording's start time)."""
+    manifest's written_at, the recording's start time) and the one location field: the path
+    of the folder the report was made from, which its page names. Nothing else: every
+    table's every value, metadata, recording and figure byte must be equal."""
     name = path.name
     if name.endswith(".parquet"):
         meta = parquet_metadata(path)
@@ -208,8 +210,9 @@ def _content(path: Path):
             temporal = entity.temporal.to_pydict() if entity.temporal is not None else None
             entities[entity_path] = (static, temporal)
         return entities
-    if name.endswith(".html"):
-        return re.sub(r'<span class="run">.*?</span>', "", path.read_text())
+    if name.endswith(".html"):  # the run (command line, time) and where the page is (its folder's path)
+        text = re.sub(r'<span class="run">.*?</span>', "", path.read_text())
+        return re.sub(r"Made from the files in <code>.*?</code>", "Made from the files in <code>DIR</code>", text)
     return path.read_bytes()
 
 
@@ -218,8 +221,7 @@ def _assert_same_outputs(a: Path, b: Path) -> None:
     assert files_a == files_b
     for name in files_a:
         # as text: NaN (a sample without a pose) equals NaN there, unlike in a list of floats
-        # (the report names the folder it was made from: b's name is a's there)
-        ca, cb = (json.dumps(_content(d / name), sort_keys=True, default=repr).replace(str(d), "OUT") for d in (a, b))
+        ca, cb = (json.dumps(_content(d / name), sort_keys=True, default=repr) for d in (a, b))
         if ca != cb:
             pytest.fail(f"{name} differs between {a} and {b}")
 
