@@ -152,8 +152,9 @@ def _folder_study(folder: Path, out: Path | None) -> Study:
 def _toml_study(path: Path) -> Study:
     doc = Section(path, read_toml(path, "study TOML file"))
     base = path.parent
-    name = doc.string("name") if doc.has("name") else path.parent.resolve().name
-    config = base / doc.string("config") if doc.has("config") else None
+    # Optional keys are read with None for "not given" (so that a misspelt one gets its suggestion).
+    name = doc.string("name", None) or path.parent.resolve().name
+    config = base / doc.string("config") if doc.string("config", None) is not None else None
     if config is not None and not config.is_file():
         raise doc.fail("config", f"no such file: {config}")
     settings = _table(doc, "settings")
@@ -163,17 +164,17 @@ def _toml_study(path: Path) -> Study:
         if not source.exists():
             raise entry.fail("path", f"no such file or folder: {source}")
         default_id = source.with_suffix("").name if source.is_file() else source.name
-        id_ = entry.string("id") if entry.has("id") else default_id
+        given_id = entry.string("id", None)
+        id_ = given_id if given_id is not None else default_id
         if id_ in seen or not id_ or id_.startswith(".") or id_ in (STUDY_FOLDER, REPORT_FOLDER):
             why = (f"the same id as {seen[id_]} (give each an 'id')" if id_ in seen
                    else f"'{id_}' cannot name an output folder")
-            raise entry.fail("id" if entry.has("id") else "path", why)
+            raise entry.fail("id" if given_id is not None else "path", why)
         seen[id_] = entry.prefix
-        subject = entry.string("subject") if entry.has("subject") else (
-            _session_subject(source) if source.is_dir() else "") or id_
+        subject = entry.string("subject", None) or (_session_subject(source) if source.is_dir() else "") or id_
         inputs.append(StudyInput(id=id_, path=source.resolve(), subject=subject,
-                                 group=entry.string("group") if entry.has("group") else "all",
-                                 session=entry.string("session") if entry.has("session") else id_,
+                                 group=entry.string("group", None) or "all",
+                                 session=entry.string("session", None) or id_,
                                  settings=_table(entry, "settings")))
     if not inputs:
         raise InputError(f"{path}: lists no [[input]] (each with a path)")
@@ -183,9 +184,9 @@ def _toml_study(path: Path) -> Study:
 
 def _table(section: Section, name: str) -> dict:
     """A settings table taken as given (checked key by key by process's layering)."""
-    if not section.has(name):
+    value = section.raw(name, None)
+    if value is None:
         return {}
-    value = section.raw(name)
     if not isinstance(value, dict):
         raise section.fail(name, f"must be a table of processing settings, got {value!r}")
     return value

@@ -48,14 +48,20 @@ class Outcome:
 
 def limit_threads(threads: int | None) -> None:
     """Let one task use `threads` cores for OpenCV's and numba's pools: tasks side by side
-    on one machine otherwise each spread over every core and wait on each other."""
+    on one machine otherwise each spread over every core and wait on each other. None (a
+    Dask worker): what Dask gives each task's native pools, OMP_NUM_THREADS (its nanny sets
+    1 by default, distributed.nanny.pre-spawn-environ; a cluster that gives a worker's
+    tasks more cores sets it there), else the cores over the worker's threads. A worker
+    cannot tell how many other workers share its node: the cluster's setting can."""
     if threads is None:
         try:
             from distributed import get_worker
 
-            threads = max(1, (os.cpu_count() or 1) // max(get_worker().state.nthreads, 1))
+            nthreads = get_worker().state.nthreads
         except (ImportError, ValueError):
             return
+        given = os.environ.get("OMP_NUM_THREADS", "")
+        threads = int(given) if given.isdigit() and int(given) > 0 else max(1, (os.cpu_count() or 1) // max(nthreads, 1))
     import cv2
 
     cv2.setNumThreads(threads)
