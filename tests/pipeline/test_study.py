@@ -1,7 +1,10 @@
-"""`jawlab study`: the three sample subjects and a copy of one with a broken video.
+"""`jawlab study`: two sample subjects and a copy of one with a broken video.
 
 The sessions are the demo's (test_demo.demo_output: rendered and calibrated once per test
-run), listed in a study.toml with two groups. One sequence of runs, each checked here:
+run), listed in a study.toml with two groups. Two subjects, not the three of the issue's
+study: every run below processes each input and redraws the report's figures (about 4 s of
+CPU per input), and the suite's budget is about a minute for all of this module; the three
+subjects (twice each) are the bench's study (tests/bench/bench_study.py). One sequence of runs, each checked here:
 1. --jobs 1: the broken copy fails with its one-line reason naming the video, exit 2, the
    others complete; the study's tables pool exactly their members' own tables;
 2. the same again: nothing reprocessed, no file rewritten (times and inodes unchanged);
@@ -35,7 +38,7 @@ from tests.pipeline.test_demo import demo_output
 
 pytestmark = pytest.mark.slow
 
-SUBJECTS = ("S1", "S2", "S3")
+SUBJECTS = ("S1", "S2")
 STUDY_TOML = """
 name = "three samples"
 
@@ -49,10 +52,6 @@ group = "clench"
 
 [[input]]
 path = "sessions/S2"
-group = "grind"
-
-[[input]]
-path = "sessions/S3"
 group = "grind"
 """
 
@@ -109,7 +108,7 @@ def _status(text: str) -> dict[str, str]:
 def test_the_broken_copy_fails_with_its_reason_and_the_others_complete(runs, sequence):
     first = sequence.first
     assert first.code == 2
-    assert _status(first.out) == {"S1": "processed", "S1-broken": "failed", "S2": "processed", "S3": "processed"}
+    assert _status(first.out) == {"S1": "processed", "S1-broken": "failed", "S2": "processed"}
     reason = [line for line in first.err.splitlines() if line.startswith("jawlab study: S1-broken:")]
     assert len(reason) == 1 and str(runs.video) in reason[0] and "video" in reason[0]
     assert not (runs.out / "S1-broken").exists()
@@ -129,20 +128,22 @@ def _workspace(folder: Path) -> pd.DataFrame:
 def test_the_tables_pool_exactly_their_members(runs, sequence):
     own = {name: _workspace(runs.out / name) for name in SUBJECTS}
     groups = pd.read_csv(runs.out / "study" / "workspace_groups.csv", comment="#", index_col=[0, 1])
-    for group, members in (("clench", ["S1"]), ("grind", ["S2", "S3"])):
+    for group, members in (("clench", ["S1"]), ("grind", ["S2"])):
         assert groups.loc[(group, "min"), "members"] == ";".join(members)
         for col in own["S1"].columns:
             assert groups.loc[(group, "min"), col] == pytest.approx(min(own[m].loc["min", col] for m in members), abs=1e-4)
             assert groups.loc[(group, "max"), col] == pytest.approx(max(own[m].loc["max", col] for m in members), abs=1e-4)
     pooled = pd.read_csv(runs.out / "study" / "workspace_pooled.csv", comment="#", index_col=[0, 1])
-    assert pooled.loc[("pooled", "min"), "members"] == "S1;S2;S3"
-    assert pooled.loc[("pooled", "min"), "z_mm"] == pytest.approx(min(t.loc["min", "z_mm"] for t in own.values()), abs=1e-4)
+    assert pooled.loc[("pooled", "min"), "members"] == "S1;S2"
+    for col in own["S1"].columns:
+        assert pooled.loc[("pooled", "min"), col] == pytest.approx(min(t.loc["min", col] for t in own.values()), abs=1e-4)
+        assert pooled.loc[("pooled", "max"), col] == pytest.approx(max(t.loc["max", col] for t in own.values()), abs=1e-4)
     assert pooled.loc[("paper Table III, as printed", "min"), "ry_deg"] == -14.0
     subjects = pd.read_csv(runs.out / "study" / "workspace_subjects.csv", comment="#", index_col=[0, 1])
     assert sorted(set(subjects.index.get_level_values(0))) == list(SUBJECTS)
     muscles = pd.read_csv(runs.out / "study" / "muscles_summary.csv", comment="#")
-    lengths = pd.read_parquet(runs.out / "S3" / "muscles.parquet")
-    row = muscles[(muscles["id"] == "S3") & (muscles["muscle"] == "masseter_left")].iloc[0]
+    lengths = pd.read_parquet(runs.out / "S2" / "muscles.parquet")
+    row = muscles[(muscles["id"] == "S2") & (muscles["muscle"] == "masseter_left")].iloc[0]
     assert row["range_mm"] == pytest.approx(lengths["masseter_left"].max() - lengths["masseter_left"].min(), abs=1e-3)
     assert row["group"] == "grind"
 
@@ -156,15 +157,13 @@ def test_the_outputs_record_the_installed_version_and_the_study_command(runs, se
 
 def test_a_second_run_rewrites_nothing(runs, sequence):
     assert sequence.second.code == 2  # the broken copy is still listed, with its reason
-    assert _status(sequence.second.out) == {"S1": "up to date", "S1-broken": "failed", "S2": "up to date",
-                                            "S3": "up to date"}
+    assert _status(sequence.second.out) == {"S1": "up to date", "S1-broken": "failed", "S2": "up to date"}
     assert "nothing rewritten" in sequence.second.out and str(runs.video) in sequence.second.err
     assert sequence.files[1] == sequence.files[0]
 
 
 def test_editing_one_sessions_settings_reprocesses_only_it(runs, sequence):
-    assert _status(sequence.third.out) == {"S1": "up to date", "S1-broken": "failed", "S2": "processed",
-                                           "S3": "up to date"}
+    assert _status(sequence.third.out) == {"S1": "up to date", "S1-broken": "failed", "S2": "processed"}
     before, after = sequence.files[1], sequence.files[2]
     changed = {name.split("/")[0] for name in set(before) | set(after) if before.get(name) != after.get(name)}
     assert changed == {"S2", "study", "report"}
@@ -229,7 +228,7 @@ def _assert_same_outputs(a: Path, b: Path) -> None:
 def test_two_jobs_give_the_outputs_of_one(runs, sequence):
     out = runs.base / "out-jobs2"
     done = _study(runs.toml, "--out", out, "--jobs", "2")
-    assert done.code == 2 and _status(done.out)["S3"] == "processed"
+    assert done.code == 2 and _status(done.out) == {"S1": "processed", "S1-broken": "failed", "S2": "processed"}
     _assert_same_outputs(runs.out, out)
 
 
@@ -239,14 +238,14 @@ def test_a_dask_cluster_gives_the_outputs_of_one_job(runs, sequence):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   silence_logs=40) as cluster:
         done = _study(runs.toml, "--out", out, "--scheduler", cluster.scheduler_address)
-    assert done.code == 2 and _status(done.out)["S2"] == "processed"
+    assert done.code == 2 and _status(done.out) == {"S1": "processed", "S1-broken": "failed", "S2": "processed"}
     _assert_same_outputs(runs.out, out)
 
 
 def test_a_folder_of_inputs_is_a_study_too(runs, tmp_path):
     study = load_study(runs.base / "sessions")
-    assert [i.id for i in study.inputs] == ["S1", "S1-broken", "S2", "S3"]
-    assert [i.subject for i in study.inputs] == ["S1", "S1", "S2", "S3"]  # from each session.toml
+    assert [i.id for i in study.inputs] == ["S1", "S1-broken", "S2"]
+    assert [i.subject for i in study.inputs] == ["S1", "S1", "S2"]  # from each session.toml
     assert study.inputs[0].path == (runs.base / "sessions" / "S1").resolve()
 
 
