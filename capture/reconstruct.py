@@ -37,8 +37,8 @@ from .camera import Rig
 from .detect import FIELDS, DetectConfig, MarkerDetector
 from .jit import use_compiled
 from .markerset import MarkerSet
-from .robust import (DOWN_RESIDUAL, DOWN_SHAPE, DROP_INCONSISTENT, STATUS, UNSEEN, USED, RobustConfig, robust_points,
-                     view_counts)
+from .robust import (DOWN_RESIDUAL, DOWN_SHAPE, DROP_FALLBACK, DROP_INCONSISTENT, STATUS, UNSEEN, USED, RobustConfig,
+                     robust_points, view_counts)
 from .single_view import SingleViewConfig, single_view_points
 from .track import MarkerTracker, TrackConfig
 from .trajectories import MarkerTrajectories
@@ -324,7 +324,31 @@ def triangulate_labelled(rig: Rig, labelled: np.ndarray, config: ReconstructConf
         weight[found.frame, found.camera, found.marker] = 1.0
         confidence[found.frame, found.marker] = 0.5
         status[found.frame, found.camera, found.marker] = USED
+    if detections is not None:
+        restore_pairs(tri, positions, reproj, n_views, confidence, status, weight, per_view)
     return Triangulated(positions, reproj, n_views, confidence, status, weight, noise)
+
+
+def restore_pairs(tri, positions: np.ndarray, reproj: np.ndarray, n_views: np.ndarray, confidence: np.ndarray,
+                  status: np.ndarray, weight: np.ndarray, per_view) -> None:
+    """In place: a marker seen by two views, one biased, that its body did not place along the
+    other (capture.single_view) gets the two views' point back, at their weights (the biased
+    one down-weighted by its shape: 'down-weighted: shape'), its confidence what they weigh."""
+    n_frames, n_markers = positions.shape[:2]
+    aside = tri.aside_points.reshape(n_frames, n_markers, 3)
+    back = np.isfinite(aside).all(axis=-1) & ~np.isfinite(positions).all(axis=-1)
+    if not back.any():
+        return
+    aside_weight = per_view(tri.aside_weight)
+    positions[back] = aside[back]
+    reproj[back] = tri.aside_rms.reshape(n_frames, n_markers)[back]
+    n_views[back] = 2
+    frames, markers = np.nonzero(back)
+    w = aside_weight[frames, :, markers]                      # (K, C)
+    weight[frames, :, markers] = w
+    st = status[frames, :, markers]
+    status[frames, :, markers] = np.where((w > 0) & (st == DROP_FALLBACK), DOWN_SHAPE, st)
+    confidence[back] = np.minimum(w.sum(axis=1) / 2, 1.0)
 
 
 @dataclass

@@ -22,9 +22,12 @@ though it passes every fixed gate. Such a view must not pull the point:
 3. a marker seen by three or more views and left with fewer than two unbiased ones is
    not triangulated from biased ones: with one unbiased view it falls back to its rigid
    body along that view's ray (capture.single_view); with none it is a gap, which the
-   body's other markers fill (pipeline.gaps). A marker seen by two views keeps both (its
-   shape alone, with no third view to side with, is not evidence enough), each at its
-   quality's weight.
+   body's other markers fill (pipeline.gaps). A marker seen by two views, one biased beyond
+   `shape_sigmas_two_view` (with no third view to confirm it, only a shape far off counts), falls
+   back to its body along the other; where the body cannot place it (capture.single_view
+   refuses), the two views' point is restored, down-weighted and counted as such (nothing
+   else is left to measure it). Seen by two views, both biased, it keeps both; seen by one, it
+   keeps it.
 
 Every view of every marker gets a status (`STATUS`) and a weight; `view_counts` sums the
 statuses per marker and camera. No threshold is a pixel count: each is a number of the
@@ -61,6 +64,7 @@ class RobustConfig:
 
     shape_sigmas_ok: float
     shape_sigmas_biased: float
+    shape_sigmas_two_view: float
     consistency_sigmas_down: float
     consistency_sigmas_drop: float
     min_noise_samples: int
@@ -118,7 +122,9 @@ class RobustPoints:
     views); reprojection_error (N,) weighted RMS px over the views used; n_views (N,);
     used (C, N); weight (C, N) each view's final weight (0 where not used); status (C, N)
     int8 of STATUS; shape_z, consistency_z (C, N) the scores behind them; noise_px (C,) each
-    camera's leave-one-out noise level (NaN where too few points showed it)."""
+    camera's leave-one-out noise level (NaN where too few points showed it); aside_points (N, 3),
+    aside_weight (C, N), aside_rms (N,): for a marker seen by two views, one biased (sent to its
+    body along the other), the point of both views, their weights and its RMS (NaN, 0 elsewhere)."""
 
     points: np.ndarray
     reprojection_error: np.ndarray
@@ -129,6 +135,9 @@ class RobustPoints:
     shape_z: np.ndarray
     consistency_z: np.ndarray
     noise_px: np.ndarray
+    aside_points: np.ndarray
+    aside_weight: np.ndarray
+    aside_rms: np.ndarray
 
 
 def _solve(geo: RigGeometry, xn: np.ndarray, weights: np.ndarray, iterations: int) -> np.ndarray:
@@ -159,6 +168,13 @@ def leave_one_out(geo: RigGeometry, xn: np.ndarray, weights: np.ndarray, iterati
         with np.errstate(invalid="ignore"):
             rest[c, sel] = np.sqrt(np.where(others, (errors / scale[:, None]) ** 2, 0.0).sum(axis=0) / others.sum(axis=0))
     return out, rest
+
+
+def weighted_rms(geo: RigGeometry, points: np.ndarray, xn: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """(N,) px: the weighted RMS reprojection error of points (N, 3) over the views of weight > 0."""
+    errors = geo.pinhole_errors(points, xn)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(np.where(weight > 0, weight * errors ** 2, 0.0).sum(axis=0) / weight.sum(axis=0))
 
 
 def robust_points(rig: Rig, xn: np.ndarray, detections: np.ndarray, radius_m: np.ndarray,
@@ -216,13 +232,22 @@ def robust_points(rig: Rig, xn: np.ndarray, detections: np.ndarray, radius_m: np
     weight = np.where(down, weight * falloff(consistency, config.consistency_sigmas_down), weight)
     status[down & (status == USED)] = DOWN_RESIDUAL
 
-    # biased views go when two unbiased ones remain; with fewer the marker falls back to its body
-    # (a marker seen by two views only keeps both: its shape alone, without a third view to
-    # side with, is not evidence enough to leave it to a body that one view may not fix)
+    # biased views go when two unbiased ones remain; with fewer the marker falls back to its body.
+    # A marker seen by two views, one biased, goes to its body along the clean view; its pair is
+    # kept aside for where the body cannot place it (capture.reconstruct restores it, flagged).
+    # Seen by two views, both biased, it keeps both (nothing says which is worse); seen by one, it
+    # keeps it (for its body, as any single view).
     live = seen & ~dropped
-    biased &= (live.sum(axis=0) >= 3)[None]
+    n_seen = seen.sum(axis=0)
+    two_view = n_seen == 2
+    # of two views, one is biased only far off (no third view confirms it): `shape_sigmas_two_view`
+    biased = np.where(two_view[None], seen & (shape_z > config.shape_sigmas_two_view), biased)
+    biased &= ((n_seen >= 3) | (two_view & (biased.sum(axis=0) == 1)))[None]
     good = live & ~biased
     enough = good.sum(axis=0) >= 2
+    aside = np.flatnonzero(two_view & (good.sum(axis=0) == 1) & (biased.sum(axis=0) == 1))
+    aside_weight = np.zeros_like(weight)
+    aside_weight[:, aside] = np.where(live[:, aside], weight[:, aside], 0.0)
     drop_biased = biased & ~dropped & enough[None]
     weight[drop_biased] = 0.0
     status[drop_biased] = DROP_SHAPE
@@ -234,17 +259,20 @@ def robust_points(rig: Rig, xn: np.ndarray, detections: np.ndarray, radius_m: np
     used = weight > 0
     n_views = used.sum(axis=0)
     points = _solve(geo, xn, weight, iterations)
-    errors = geo.pinhole_errors(points, xn)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.sqrt(np.where(used, weight * errors ** 2, 0.0).sum(axis=0) / weight.sum(axis=0))
+    rms = weighted_rms(geo, points, xn, weight)
     gap = ~enough | (n_views < 2) | ~np.isfinite(rms)
     points[gap] = np.nan
     rms[gap] = np.nan
     n_views = np.where(gap, 0, n_views)
     # a marker with one unbiased view keeps it, for capture.single_view; its status says "used"
     used = np.where(gap[None], False, used)
+    aside_points = np.full_like(points, np.nan)
+    aside_rms = np.full_like(rms, np.nan)
+    if aside.size:
+        aside_points[aside] = _solve(geo, xn[:, aside], aside_weight[:, aside], iterations)
+        aside_rms[aside] = weighted_rms(geo, aside_points[aside], xn[:, aside], aside_weight[:, aside])
     return RobustPoints(points, rms, n_views, used, np.where(used, weight, 0.0), status, shape_z,
-                        consistency, noise)
+                        consistency, noise, aside_points, aside_weight, aside_rms)
 
 
 def view_counts(status: np.ndarray, n_markers: int) -> np.ndarray:

@@ -11,8 +11,8 @@ from capture.robust import (DROP_FALLBACK, DROP_INCONSISTENT, DROP_SHAPE, USED, 
 from capture.triangulate import undistort
 from tests.capture.synthetic import make_rig
 
-CONFIG = RobustConfig(shape_sigmas_ok=3.0, shape_sigmas_biased=8.0, consistency_sigmas_down=3.0,
-                      consistency_sigmas_drop=5.0, min_noise_samples=30)
+CONFIG = RobustConfig(shape_sigmas_ok=3.0, shape_sigmas_biased=8.0, shape_sigmas_two_view=24.0,
+                      consistency_sigmas_down=3.0, consistency_sigmas_drop=5.0, min_noise_samples=30)
 RADIUS_M = 0.003
 NOISE_PX = 0.05
 
@@ -83,3 +83,26 @@ def test_a_biased_shape_is_dropped_or_the_marker_falls_back_to_its_body():
     counts = view_counts(got.status, 1)
     assert counts[0, 0, DROP_SHAPE] == len(cut) and counts[0, 2, DROP_FALLBACK] == len(two)
     assert counts[0, 1, DROP_SHAPE] == counts[0, 1, DROP_FALLBACK] == 0   # the clean camera: nothing dropped
+
+
+
+def test_a_marker_cut_in_two_of_three_views_is_not_triangulated_from_them():
+    # forehead_left 20 % hidden in cam0 and cam1 (the rendered case of docs/capture.md): each cut
+    # view's shape far off (z 37 and 46 there), its centre off by about a pixel in its own
+    # direction. The leave-one-out check drops one of the three; the pair left holds a cut view
+    # (a triangulation from it was 0.7 mm off there) and the marker falls back to its body.
+    rig, points, pixels, rows = _scene(seed=3)
+    area, elong = FIELDS.index("area"), FIELDS.index("elongation")
+    two = np.arange(0, 600, 6)
+    for cam, offset in ((0, [0.8, -0.4]), (1, [-0.6, 0.7])):
+        pixels[cam, two] += offset
+        rows[cam, two, :2] = pixels[cam, two]
+        rows[cam, two, area] *= 0.7
+        rows[cam, two, elong] = 1.3
+    got = _solve(rig, pixels, rows)
+    assert (got.shape_z[:2][:, two] > CONFIG.shape_sigmas_biased).all()
+    assert (got.status[:, two] == DROP_INCONSISTENT).any(axis=0).all()   # the case: one view dropped first
+    assert np.isnan(got.points[two]).all()
+    assert not got.used[:2][:, two].any()
+    others = np.setdiff1d(np.arange(600), two)
+    assert (got.status[:, others] >= DROP_INCONSISTENT).mean() < 0.01
