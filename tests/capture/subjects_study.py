@@ -3,7 +3,7 @@
     .venv/bin/python -m tests.capture.subjects_study [FOLDER] [--subjects N] [--first K]
 
 Subject k (0-19) is drawn from k alone (the same twenty every run): skin from dark to light
-(40-220 grey levels), a saturating camera on some, a specular forehead on some, its own seed
+(SKIN), a saturating camera on some, a specular forehead on some, its own seed
 (so its own marker placement, motion noise, occluders and glints), a layout of 2, 3 or 4
 cameras, 2 or 4 occluder events per camera, and on the layouts of three or more cameras one
 marker cut by an edge in one view (5-30 % of its disc, steady or on and off). Each 2 s session
@@ -25,7 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-SKIN = (40.0, 70.0, 110.0, 150.0, 190.0, 220.0)
+# The renderer's skin level before its gradient and vignetting (data/synth.toml [render]):
+# lit, the skin about the markers stays within the 220 levels of issue 16's cases. Beyond
+# (a first draw: base 220; 190 with a 60-level highlight; 150 at gain 1.25) it reached
+# 230-252 about the markers, brighter than the 240-level markers themselves, and the videos
+# were refused with one line ("the marker set ... was never found").
+SKIN = (40.0, 70.0, 100.0, 130.0, 160.0, 190.0)
 LAYOUTS = {
     2: '[rig]\ncameras = ["left", "right"]\nazimuth_deg = [8.0, -15.0]\nelevation_deg = [12.0, -6.0]\n'
        'focal_px = [1395.0, 1408.0]\nprincipal_offset_px = [[-3.0, 4.0], [5.0, -2.0]]\n'
@@ -46,8 +51,8 @@ def subject(k: int) -> tuple[str, str]:
     rng = np.random.default_rng(1600 + k)
     skin = SKIN[k % len(SKIN)]
     n_cams = (3, 4, 2, 3)[k % 4]
-    gain = 1.25 if k % 5 == 3 else 1.0
-    specular = 60.0 if k % 3 == 1 else 0.0
+    gain = 1.25 if k % 5 == 3 and skin <= 100 else 1.0       # saturating markers
+    specular = 60.0 if k % 3 == 1 and skin <= 130 else 0.0
     occlusions = (2, 4)[k % 2]
     text = (f'subject = "R{k:02d}"\nseed = {1600 + k}\n[session]\nduration_s = 2.0\n'
             f'[face]\nplacement_error_mm = {rng.uniform(1.0, 2.0):.2f}\n'
