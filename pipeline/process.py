@@ -272,7 +272,7 @@ def run_stages(loaded: LoadedInput, config: ProcessingConfig,
     fit = None
     if config.rest_check or segment.auto:
         fit = rest_check.check_rest(markers.positions, time_s, rest, config.rest_max_rms_mm * 1e-3, source,
-                                    segment.origin)
+                                    segment.origin, marker_set.names)
 
     stage(f"{source}: bodies from the rest segment")
     templates = jaw.body_templates(markers.positions, marker_set, rest, source)

@@ -14,6 +14,7 @@ Shapes: F frames, M markers, positions (F, M, 3) m, NaN where not seen.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,13 +39,13 @@ class RestFit:
     moving: np.ndarray
 
 
-def rest_fit(positions: np.ndarray, rest: np.ndarray, limit_m: float) -> RestFit:
+def rest_fit(positions: np.ndarray, rest: np.ndarray, limit_m: float, source: str = "the record") -> RestFit:
     """The markers (all bodies together) over the frames `rest` (F,) against one rigid shape."""
     x = np.asarray(positions, dtype=float)[np.asarray(rest, dtype=bool)]
     try:
         shape = rigid.mean_shape(x)
     except ValueError:
-        raise InputError("the rest segment does not show every marker with enough others") from None
+        raise InputError(f"{source}: the rest segment does not show every marker with enough others") from None
     R, t = rigid.kabsch(shape, x)
     rms = rigid.rms_residual(shape, x, R, t)
     worst = float(np.nanmax(rms)) if np.isfinite(rms).any() else float("nan")
@@ -56,10 +57,18 @@ def moving_frames_allowed(n_frames: int) -> int:
 
 
 def check_rest(positions: np.ndarray, time_s: np.ndarray, rest: np.ndarray, limit_m: float, source: str,
-               origin: str) -> RestFit:
-    """`rest_fit`, refused with InputError when the jaw moved inside the segment (more than
-    `moving_frames_allowed` frames above `limit_m`), naming the times where it did."""
-    fit = rest_fit(positions, rest, limit_m)
+               origin: str, names: Sequence[str]) -> RestFit:
+    """`rest_fit`, refused with InputError when a marker (of `names`, the M markers' names) is never
+    seen inside the segment, or when the jaw moved inside it (more than `moving_frames_allowed`
+    frames above `limit_m`), naming the markers or the times."""
+    inside = np.asarray(rest, dtype=bool)
+    never = [n for n, seen in zip(names, np.isfinite(np.asarray(positions)[inside]).all(axis=-1).any(axis=0))
+             if not seen]
+    if never:
+        t = np.asarray(time_s)[inside] - float(np.asarray(time_s)[0])
+        raise InputError(f"{source}: marker{'s' if len(never) > 1 else ''} {', '.join(never)} not seen in the rest "
+                         f"segment {t[0]:.2f}-{t[-1]:.2f} s (from {origin}): no rest shape to measure from")
+    fit = rest_fit(positions, rest, limit_m, source)
     if fit.moving.sum() > moving_frames_allowed(len(fit.moving)):
         t = np.asarray(time_s)[np.asarray(rest, dtype=bool)] - float(np.asarray(time_s)[0])
         spans = [(t[a], t[b - 1]) for a, b in runs(fit.moving)]
