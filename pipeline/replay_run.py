@@ -247,6 +247,20 @@ class ReplayResult:
     files: list[Path]
 
 
+def simulate_or_refuse(robot, settings, scenarios: list, **options) -> list[RunResult]:
+    """`replay.simulate.simulate`, with a closed loop that blows up turned into an InputError naming
+    the scenario and the controller: the gains, step and surface a user set are what make it
+    unstable (the shipped ones are tested stable), so it is their input to change, not a bug."""
+    from replay.plant import SimulationDiverged
+
+    try:
+        return simulate(robot, settings, scenarios, **options)
+    except SimulationDiverged as exc:
+        raise InputError(f"{scenarios[0].source}: {exc}: the controller's gains ({settings.source}: [pid], "
+                         f"[impedance]) or its [simulation] time_step_s make the loop unstable; "
+                         f"lower them") from None
+
+
 def replay(scenario: str | Path, trajectory: str | Path | None = None, out: str | Path | None = None,
            surface: str | Path | float | None = None) -> ReplayResult:
     """Run a scenario (a file, or a shipped scenario's name) on the simulated robot and write
@@ -259,7 +273,7 @@ def replay(scenario: str | Path, trajectory: str | Path | None = None, out: str 
     scenario_, robot, settings, reference = prepare(scenario, trajectory, surface)
     dest = Path(out) if out is not None else Path("out") / "replay" / scenario_.name
     with ResultSet(dest, "replay", expected=OUTPUTS) as rs:
-        result = simulate(robot, settings, scenario_, references=reference)[0]
+        result = simulate_or_refuse(robot, settings, [scenario_], references=reference)[0]
         metrics = metrics_json(result, scenario_, trajectory=trajectory is not None)
         table, units = replay_table(result)
         meta = {"scenario": scenario_.source, "control": scenario_.control, "robot": robot.source,

@@ -111,7 +111,9 @@ class SweepResult:
 def simulate_points(robot, settings, scenarios: list) -> list[dict]:
     """The metrics of every scenario, simulated in batches of runs that need the same sub-steps."""
     from replay.kinematics import pose_to_matrix
-    from replay.simulate import _batch, contact_substeps, motion_reference, simulate
+    from replay.simulate import _batch, contact_substeps, motion_reference
+
+    from .replay_run import simulate_or_refuse
 
     dt = scenarios[0].time_step or settings.time_step
     first = motion_reference(robot, scenarios[0], dt)
@@ -125,7 +127,7 @@ def simulate_points(robot, settings, scenarios: list) -> list[dict]:
     for members in groups.values():
         for a in range(0, len(members), BATCH):
             chunk = members[a:a + BATCH]
-            for i, r in zip(chunk, simulate(robot, settings, [scenarios[i] for i in chunk])):
+            for i, r in zip(chunk, simulate_or_refuse(robot, settings, [scenarios[i] for i in chunk])):
                 out[i] = r.metrics
     return out
 

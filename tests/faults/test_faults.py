@@ -324,6 +324,11 @@ FAULTS: list[Fault] = [
               "x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg")}}).to_parquet(w / "t.parquet"),
           ("t.parquet", "column time_s, row 2: 'x'"), guard="prev_replay"),
     # --- sweep -------------------------------------------------------------------------------
+    Fault("replay-unstable-gains", [R, "{w}/s.toml", "--out", "{prev_replay}"],
+          lambda w, g: (data_text("scenarios", "fuzzy-10N.toml", name="s.toml",
+                                  replace=("duration_s = 4.0", 'duration_s = 0.5\ncontrol_file = "c.toml"'))(w, g),
+                        text("c.toml", "[pid]\np_n_per_m = 1e9\ni_n_per_m_s = 1e12\n")(w, g)),
+          ("s.toml", "diverged", "c.toml", "gains"), guard="prev_replay"),
     Fault("sweep-grid-misspelt-key", ["sweep", "fuzzy-10N", "--grid", "stifness=300:3000:3", "--out", "{w}/o"], None,
           ("--grid", "stifness", "did you mean 'stiffness'")),
     Fault("sweep-grid-no-points", ["sweep", "fuzzy-10N", "--grid", "force=1:20:0", "--out", "{w}/o"], None,
