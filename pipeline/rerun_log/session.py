@@ -41,6 +41,8 @@ class SessionLog:
     muscle_names, muscle_lengths_mm (F, K): the muscles; part_names, part_origins (P, 3) in {H},
     part_insertions (P, 3) in {M}: the lines drawn (one per part of a muscle).
     notes: markdown shown beside the workspace (settings, warnings).
+    anatomical: the marker set places the anatomical frames (its markers have positions); without,
+    {H} and {M} are the marker clusters' own frames and the bone meshes are not drawn on them.
     """
 
     name: str
@@ -63,6 +65,7 @@ class SessionLog:
     part_origins: np.ndarray | None = None
     part_insertions: np.ndarray | None = None
     notes: str = ""
+    anatomical: bool = True
 
     @property
     def frames(self) -> np.ndarray:
@@ -109,10 +112,11 @@ def log_session(rec: rr.RecordingStream, s: SessionLog, root: str = "/") -> None
                 cap.log_detections(rec, camera.name, s.markers.names, s.pixels[:, c], frames, t, bodies, root)
     cap.log_markers(rec, s.markers, s.bodies, frames, root)
     poses = {"skull": (s.skull_R, s.skull_t), "mandible": (s.mandible_R, s.mandible_t)}
-    meshes = load_body_meshes()
+    meshes = load_body_meshes() if s.anatomical else {}
     for body, (R, tr) in poses.items():
         recon.log_body_pose(rec, body, R, tr, frames, t, root)
-        recon.log_meshes(rec, body, meshes[body], root, valid=recon.pose_valid(R, tr), frames=frames, time_s=t)
+        if s.anatomical:  # the meshes sit in the anatomical frame: on a cluster's frame they would be wrong
+            recon.log_meshes(rec, body, meshes[body], root, valid=recon.pose_valid(R, tr), frames=frames, time_s=t)
     recon.log_jaw_pose(rec, s.jaw_raw, s.jaw_filtered, _frames_of(s.jaw_raw, t), root)
     recon.log_reference_point(rec, s.reference_point, s.jaw_filtered, _frames_of(s.jaw_filtered, t), root)
     recon.log_workspace(rec, s.workspace, s.reference_point, title=f"Workspace {s.name}", root=root)
@@ -178,6 +182,7 @@ def session_log(result, session=None, pixels: np.ndarray | None = None, name: st
         part_origins=m.muscle_set.origins if m is not None else None,
         part_insertions=m.muscle_set.insertions if m is not None else None,
         notes=notes,
+        anatomical=ms.anatomical,
     )
 
 
@@ -202,11 +207,21 @@ def calibration_markdown(rig: Rig | None) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: What process.rrd says for a marker set without anatomical positions (the 3D view has no bones).
+NO_ANATOMY_NOTE = ("No bone meshes: the marker set gives no anatomical positions, so the skull and mandible "
+                   "frames drawn are the marker clusters' own (from the rest segment), not the bones'. The jaw "
+                   "model's meshes, which sit in the anatomical frame, would be drawn in the wrong place and "
+                   "orientation on them; the 3D view shows the markers and the two frames only.")
+
+
 def report_markdown(result, session=None, report: Sequence[str] = ()) -> str:
     """process.rrd's report panel: warnings (pipeline.process.ProcessResult.warnings), the
     calibration (session's rig), then `jawlab process`'s printed report, verbatim."""
     warnings = list(getattr(result, "warnings", []) or [])
     parts = ["## Warnings", "", *(f"- {w}" for w in warnings)] if warnings else ["## Warnings", "", "none"]
+    marker_set = getattr(result, "marker_set", None)
+    if marker_set is not None and not marker_set.anatomical:
+        parts += ["", "## Frames", "", NO_ANATOMY_NOTE]
     parts += ["", "## Calibration", "", calibration_markdown(getattr(session, "rig", None))]
     if report:
         parts += ["## Report", "", "```", *report, "```"]

@@ -85,3 +85,21 @@ def test_three_of_the_four_markers(tennis, capsys):
     # Measured 3.21, 3.08, 6.10 deg: the thorax's skin markers are far from rigid (a serve bends it),
     # so the frame three of them span turns differently from the four's; pinned at 1.5x.
     assert (rms <= 1.5 * np.array([3.21, 3.08, 6.10])).all(), rms
+
+
+def test_process_rrd_draws_no_bones_on_the_clusters_frames(tennis):
+    """Without anatomical positions {H} and {M} are the clusters' frames: process.rrd carries the
+    two frames and the markers but no bone mesh (the jaw model's would sit wrong there), and its
+    report panel says why. The same run with the default six-marker set draws them (test_rerun_process)."""
+    from pipeline.rerun_log.readback import read_rrd
+    from pipeline.rerun_log.session import NO_ANATOMY_NOTE
+
+    path, folder, _ = tennis
+    out = folder / "rrd44"
+    assert cli.main(["process", str(path), "--markers", str(folder / "ms44.toml"), *LOOSE, "--out", str(out)]) == 0
+    entities = read_rrd(out / "process.rrd")
+    assert [e for e in entities if "/mesh" in e] == []
+    assert entities["/world/skull"].num_rows > 0 and entities["/world/mandible"].num_rows > 0
+    assert entities["/world/markers"].num_rows > 0
+    report = entities["/workspace/notes"].static["TextDocument:text"][0]
+    assert NO_ANATOMY_NOTE in report
