@@ -13,6 +13,13 @@ leave the destination. Each set carries a manifest (`.jawlab-set.json`) naming i
 files of the previous set that the new one does not write are the only ones dropped, and
 a file jawlab did not write is never replaced unless the command is told `--overwrite`.
 
+A set is written under a staging name, but what its files record (a `source` path in
+metadata, the provenance's inputs, a report's text) must name where the files will be:
+while a set is being written, `final_path` and `final_text` name its staged paths by their
+final ones (nested sets too: a command writing into another's staging folder), and the
+writers (this module's, pipeline.files, the provenance, the Rerun text panels) pass what
+they record through them.
+
 Temporaries are created with the mode a plain `open(path, "w")` (or `mkdir`) would give,
 0o666 (0o777) less the umask, so results are readable as any other file the user writes.
 """
@@ -24,6 +31,7 @@ import ctypes
 import errno
 import json
 import os
+import re
 import secrets
 import shutil
 import sys
@@ -70,9 +78,42 @@ def atomic_path(path: str | os.PathLike, suffix: str = ".part") -> Iterator[Path
 
 
 def write_text(path: str | os.PathLike, text: str) -> None:
-    """Write a text file atomically."""
+    """Write a text file atomically (staged paths in `text` named by their final ones)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(text)
+        tmp.write_text(final_text(text))
+
+
+# --- staged paths named by their final ones ----------------------------------------------------
+
+#: The sets being written in this process: each staging root (as given, and absolute) -> its
+#: destination (likewise).
+_STAGED: dict[str, str] = {}
+
+
+def _stage(root: Path, dest: Path) -> None:
+    _STAGED[str(root)] = str(dest)
+    _STAGED[str(root.absolute())] = str(dest.absolute())
+
+
+def _unstage(root: Path) -> None:
+    _STAGED.pop(str(root), None)
+    _STAGED.pop(str(root.absolute()), None)
+
+
+def final_text(text: str) -> str:
+    """`text` with every staged path of a set being written named by its final path (the
+    innermost set first, so a set staged inside another's staging folder maps through both)."""
+    if not _STAGED or STAGING not in text:
+        return text
+    for root in sorted(_STAGED, key=len, reverse=True):
+        if root in text:  # a staging root is a hidden, random name: no other path contains it
+            text = re.sub(re.escape(root) + r"(?![\w.-])", lambda _, dest=_STAGED[root]: dest, text)
+    return text
+
+
+def final_path(path: str | os.PathLike) -> str:
+    """`path` (as text) named by its final path if it lies in a set being written."""
+    return final_text(str(path))
 
 
 # --- checking a destination before the work starts --------------------------------------------
@@ -286,6 +327,7 @@ class ResultSet:
             (self.root / _PID_FILE).write_text(f"{os.getpid()}\n")
         except OSError as exc:
             raise user_os_error(exc, self.dest) or InputError(f"{option} {self.dest}: cannot write ({exc})") from None
+        _stage(self.root, self.dest)
         self.committed = False
         self.files: list[str] = []
 
@@ -324,6 +366,7 @@ class ResultSet:
         if not self.committed:
             with _signals_held():
                 _rmtree(self.root)
+            _unstage(self.root)
 
     def commit(self, manifest: Mapping | None = None) -> list[Path]:
         """Swap the staged set in; returns the paths of its files in `dest`. SIGINT and SIGTERM
@@ -345,7 +388,7 @@ class ResultSet:
                "files": files, **(manifest or {})}
         if "provenance" not in doc and provenance.current() is not None:
             doc["provenance"] = provenance.as_dict()
-        (self.root / MANIFEST).write_text(json.dumps(doc, indent=2) + "\n")
+        (self.root / MANIFEST).write_text(final_text(json.dumps(doc, indent=2)) + "\n")
         new = set(files)
         stale = self._ours() - new
         if not self.dest.exists():
@@ -377,6 +420,7 @@ class ResultSet:
                 os.rename(self.root, self.dest)   # an interrupt between these: recover() puts old back
                 _rmtree(old)
         (self.dest / _PID_FILE).unlink(missing_ok=True)
+        _unstage(self.root)
         self.committed = True
         self.files = files
         return [self.dest / f for f in files if not f.endswith("/")]

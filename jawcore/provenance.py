@@ -202,7 +202,10 @@ class Provenance:
                 "inputs": list(self.inputs), "resume_key": self.resume_key}
 
     def to_json(self) -> str:
-        return json.dumps(_plain(self.to_dict()), separators=(",", ":"), ensure_ascii=False)
+        """As every writer records it: paths in a set being written named by their final ones."""
+        from .atomic import final_text  # (atomic imports this module)
+
+        return final_text(json.dumps(_plain(self.to_dict()), separators=(",", ":"), ensure_ascii=False))
 
 
 def resume_key(version: str, commit: str | None, settings_hash: str, input_files: Iterable[Mapping]) -> str:

@@ -19,7 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from jawcore import provenance
-from jawcore.atomic import atomic_path, temporary_beside
+from jawcore.atomic import atomic_path, final_text, temporary_beside, write_text  # noqa: F401 (write_text: its home)
 from jawcore.errors import InputError
 
 
@@ -42,12 +42,6 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def write_text(path: str | os.PathLike, text: str) -> None:
-    """Write a text file atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-
-
 def write_json(path: str | os.PathLike, obj) -> None:
     """Write a JSON file atomically (indented, keys in the given order); a dict gets the run's
     provenance (jawcore.provenance) as its last key "provenance"."""
@@ -67,7 +61,8 @@ def write_parquet(
 
     `units` maps column name to unit ("m", "mm", "deg", "s", "px", "N", "1"); every column
     must have one. `metadata` adds free key/value pairs (conventions, source, ...); the run's
-    provenance (jawcore.provenance) goes under `jawlab.provenance`.
+    provenance (jawcore.provenance) goes under `jawlab.provenance`. Paths in the metadata that lie
+    in a set being written are recorded by their final names (jawcore.atomic.final_text).
     """
     missing = [c for c in table.columns if c not in units]
     if missing:
@@ -79,7 +74,7 @@ def write_parquet(
     meta = dict(arrow.schema.metadata or {})
     meta[b"jawlab.units"] = json.dumps({c: units[c] for c in table.columns}).encode()
     for key, value in {**provenance.metadata(), **(metadata or {})}.items():
-        meta[f"jawlab.{key}".encode()] = str(value).encode()
+        meta[f"jawlab.{key}".encode()] = final_text(str(value)).encode()
     arrow = arrow.cast(pa.schema(fields, metadata=meta))
     with atomic_path(path) as tmp:
         pq.write_table(arrow, tmp)

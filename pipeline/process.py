@@ -155,7 +155,9 @@ class ProcessSettings:
             from jawcore.settings import read_toml
 
             doc["reconstruct"] = read_toml(data_file("reconstruct.toml"), "reconstruction TOML file")
-        return doc
+        from jawcore.atomic import final_text
+
+        return json.loads(final_text(json.dumps(doc)))  # an input inside a set being written: by its final path
 
     def digest(self) -> str:
         return hashlib.sha256(json.dumps(self.document(), sort_keys=True).encode()).hexdigest()
@@ -340,7 +342,19 @@ def process(source: str | Path | LoadedInput, *, out: str | Path | None = None, 
             overwrite: bool = False) -> ProcessResult:
     """Process one input (see the module docstring); with `out`, write the outputs there as one
     set (OUTPUT_FILES, and process.rrd when `recording`). `source` may also be a LoadedInput
-    (markers in memory): then `markers`, `labels` and `rest` must be None.
+    (markers in memory): then `markers`, `labels` and `rest` must be None. `set`: "TABLE.KEY=VALUE"
+    strings as `--set` takes them (e.g. ["filter.window_samples=9"]); `overrides` the same as a
+    nested dict ({"filter": {"window_samples": 9}}).
+
+    Returns a ProcessResult (F frames, M markers, K muscles):
+      .markers.positions (F, M, 3) m, .markers.time_s (F,) s: the labelled 3D markers;
+      .jaw.time_s (F,) s; .jaw.pose_raw, .jaw.pose (F, 6): the mandible in the skull frame from
+        rest, before and after the smoothing: x, y, z of the reference point (lower incisor) in m,
+        rx, ry, rz extrinsic x-y-z Euler angles in rad (NaN where no pose);
+      .workspace: Table III's table, rows "min", "max", columns x_mm y_mm z_mm rx_deg ry_deg rz_deg
+        (what workspace.csv holds);
+      .muscles.lengths (F, K) m (None for a marker set without anatomical positions);
+      .warnings (also on stderr and in the files), .files (the paths written; none without `out`).
 
     Raises InputError (one line naming the file or option) on bad input; nothing is written then.
     """

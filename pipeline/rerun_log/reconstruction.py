@@ -144,5 +144,8 @@ def workspace_markdown(workspace: pd.DataFrame, title: str = "Workspace") -> str
 
 
 def log_text(rec: rr.RecordingStream, path: str, text: str, root: str = "/") -> None:
-    """A static markdown note (settings used, warnings) at `path`."""
-    rec.log(entity(root, path), rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+    """A static markdown note (settings used, warnings) at `path`; paths in a set being written
+    named by their final ones (jawcore.atomic.final_text)."""
+    from jawcore.atomic import final_text
+
+    rec.log(entity(root, path), rr.TextDocument(final_text(text), media_type=rr.MediaType.MARKDOWN), static=True)

@@ -179,3 +179,29 @@ def test_no_space_is_a_user_error(tmp_path):
     with pytest.raises(InputError, match="no space left on the device"):
         with ResultSet(tmp_path / "out", "test"):
             raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_what_a_staged_set_records_names_its_final_paths(tmp_path, monkeypatch):
+    """A set written inside another's staging folder (the demo's process run): the text its
+    writers record names where the files end up, through both sets; a path elsewhere, a
+    failed set and a committed one are left as they are."""
+    from jawcore import provenance
+    from jawcore.atomic import final_text, write_text
+
+    monkeypatch.chdir(tmp_path)
+    dest = Path("outer")  # as a user names it: relative
+    with ResultSet(dest, "outer") as outer:
+        with ResultSet(outer.root / "inner", "inner") as inner:
+            text = f"{inner.root / 'x'} {(outer.root / 'y').absolute()} {tmp_path / 'z'} {outer.root}-not"
+            write_text(inner.path("a.txt"), text)
+            with provenance.scope(inputs=provenance.inputs(inner.path("a.txt"))):
+                record = json.loads(provenance.current().to_json())
+        assert ".jawlab-staging" not in (outer.root / "inner" / MANIFEST).read_text()
+        staged = outer.root
+    assert (dest / "inner" / "a.txt").read_text() == (f"{dest / 'inner' / 'x'} {(dest / 'y').absolute()} "
+                                                      f"{tmp_path / 'z'} {staged}-not")
+    assert record["inputs"][0]["path"] == str((dest / "inner" / "a.txt").absolute())
+    assert final_text(str(staged / "y")) == str(staged / "y")  # committed: nothing staged any more
+    with pytest.raises(RuntimeError), ResultSet(Path("failed"), "x") as failed:
+        raise RuntimeError
+    assert final_text(str(failed.root)) == str(failed.root)
