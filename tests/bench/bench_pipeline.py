@@ -18,7 +18,7 @@ from capture.markerset import load_marker_set
 from jawcore import rigid
 from pipeline import filters, jaw
 from pipeline.paths import DATA_DIR
-from tests.bench.common import Row, rate_row, run_times
+from tests.bench.common import Row, rate_row, run_times_pair
 from tests.pipeline import synthetic
 
 N = 100_000
@@ -85,6 +85,5 @@ def bench(repeats: int) -> list[Row]:
 
 def _time_row(task, fn, peer_fn, repeats, peer_name):
     """Milliseconds per call (lower is better), beside the peer's."""
-    ours = [t * 1e3 for t in run_times(fn, repeats)]
-    peer = [t * 1e3 for t in run_times(peer_fn, repeats)]
+    ours, peer = ([t * 1e3 for t in times] for times in run_times_pair(fn, peer_fn, repeats))
     return Row(task, statistics.median(ours), "ms", statistics.median(peer), peer_name, False, (min(ours), max(ours)))

@@ -45,16 +45,35 @@ def run_times(fn: Callable[[], object], repeats: int, warmup: int = 1) -> list[f
     return times
 
 
+def run_times_pair(fn: Callable[[], object], peer_fn: Callable[[], object], repeats: int,
+                   warmup: int = 1) -> tuple[list[float], list[float]]:
+    """Wall seconds of `repeats` calls of `fn` and of `peer_fn`, one of each in turn (after
+    `warmup` of each): on a shared machine the load then changes under both alike, where all of
+    ours before all of the peer's can put a busy stretch of the machine on one side only."""
+    for _ in range(warmup):
+        fn()
+        peer_fn()
+    ours, peer = [], []
+    for _ in range(repeats):
+        for f, out in ((fn, ours), (peer_fn, peer)):
+            t0 = time.perf_counter()
+            f()
+            out.append(time.perf_counter() - t0)
+    return ours, peer
+
+
 def rate_row(task: str, fn: Callable[[], object], count: float, unit: str, repeats: int,
              peer_fn: Callable[[], object] | None = None, peer_count: float | None = None,
              peer_name: str = "", note: str = "") -> Row:
-    """A row of items per second: `count` items per call of `fn` (median over runs), beside the peer's."""
-    times = run_times(fn, repeats)
-    rates = [count / t for t in times]
+    """A row of items per second: `count` items per call of `fn` (median over runs), beside the
+    peer's (timed in turn with ours, run_times_pair)."""
     peer = None
-    if peer_fn is not None:
-        peer_times = run_times(peer_fn, repeats)
+    if peer_fn is None:
+        times = run_times(fn, repeats)
+    else:
+        times, peer_times = run_times_pair(fn, peer_fn, repeats)
         peer = statistics.median((peer_count if peer_count is not None else count) / t for t in peer_times)
+    rates = [count / t for t in times]
     return Row(task, statistics.median(rates), unit, peer, peer_name, True, (min(rates), max(rates)), note)
 
 
