@@ -6,9 +6,13 @@ are imported on first use, so `import jawlab` stays quick. SI units in arrays (m
 s, N); tables read back from disk keep the files' units (mm, degrees).
 
     import jawlab
+    result = jawlab.process("trial.c3d", set=["filter.window_samples=9"], out="trial-out")
+    result.jaw.pose                                              # (F, 6) m and rad, smoothed
+    result.workspace                                             # Table III: rows min, max; mm, deg
+    run = jawlab.replay(jawlab.data_file("scenarios", "fuzzy-10N.toml"), out="r")
+    run.metrics["steady_state_error_n"], run.run.force           # N; (S,) N over run.run.time (S,) s
     robot = jawlab.load_robot()                                  # data/robot.toml
     time_s, pose = jawlab.read_jaw_pose("out/jaw_pose.parquet")  # (F,) s, (F, 6) m and rad
-    markers = jawlab.read_c3d("trial.c3d")                       # .positions (F, M, 3) m
 
 Bad input raises `jawlab.InputError` (the command line prints it as one line, exit 2).
 `jawlab.DATA_DIR` is the shipped configuration and sample (`jawlab.data_file("robot.toml")`).
@@ -23,6 +27,11 @@ __version__ = _version()
 
 #: Each name of the API and the module it comes from.
 API = {
+    "process": "pipeline.process",
+    "process_settings": "pipeline.process",
+    "replay": "pipeline.replay_run",
+    "demo": "pipeline.demo",
+    "synthesize": "pipeline.synth_session",
     "DATA_DIR": "jawcore.paths",
     "data_file": "jawcore.paths",
     "InputError": "jawcore.errors",

@@ -124,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default: out/demo)")
     p.add_argument("--seconds", type=float, default=None,
                    help="render each sample subject for this long (default: its own duration_s)")
+    p.add_argument("--overwrite", action="store_true", help="replace files in --out that jawlab did not write")
 
     p = sub.add_parser("view", help="open a Rerun recording in the viewer")
     p.add_argument("file", type=Path, help=".rrd file")

@@ -187,12 +187,17 @@ def synthesize(subject_file: str | Path, out: str | Path, overwrite: bool = Fals
     return truth
 
 
-def run(args) -> int:
-    truth = synthesize(args.subject, args.out, overwrite=args.overwrite)
+def summary(out: str | Path, truth: SessionTruth) -> str:
+    """The line `jawlab synth` prints for the session it rendered into `out`."""
     F, C, _ = truth.visible.shape
     seen2 = (truth.visible.sum(1) >= 2).mean()
-    ms = read_toml(Path(args.out) / "markers.toml", "marker set").get("layout", "nominal")
-    print(f"{args.out}: {F} frames x {C} cameras ({', '.join(truth.rig.names)}), "
-          f"{len(truth.meta['cycles'])} chewing cycles; markers seen by >= 2 cameras in {100 * seen2:.1f} % "
-          f"of marker-frames; {len(truth.spurious)} reflections; marker set {ms} (markers.toml)")
+    ms = read_toml(Path(out) / "markers.toml", "marker set").get("layout", "nominal")
+    return (f"{out}: {F} frames x {C} cameras ({', '.join(truth.rig.names)}), "
+            f"{len(truth.meta['cycles'])} chewing cycles; markers seen by >= 2 cameras in {100 * seen2:.1f} % "
+            f"of marker-frames; {len(truth.spurious)} reflections; marker set {ms} (markers.toml)")
+
+
+def run(args) -> int:
+    truth = synthesize(args.subject, args.out, overwrite=args.overwrite)
+    print(summary(args.out, truth))
     return 0

@@ -297,11 +297,10 @@ FAULTS: list[Fault] = [
           lambda w, g: (text("r.c3d", "x")(w, g), text("l.toml", "[labels]\nchin = 5\n")(w, g)),
           ("l.toml", "chin"), guard="prev_process"),
     # --- demo --------------------------------------------------------------------------------
-    Fault("demo-out-is-a-file", ["demo", "--out", "{w}/f"], text("f", "x"), ("f", "is a file"),
-          xfail="package: demo not yet one ResultSet"),
+    Fault("demo-out-is-a-file", ["demo", "--out", "{w}/f"], text("f", "x"), ("f", "is a file")),
     Fault("demo-seconds-negative", ["demo", "--out", "{w}/d", "--seconds", "-1"], None, ("--seconds",)),
     Fault("demo-out-foreign-file", ["demo", "--out", "{w}/d"], text("d/demo.rrd", "mine"),
-          ("demo.rrd", "did not write"), xfail="package: demo not yet one ResultSet"),
+          ("demo.rrd", "did not write")),
     # --- view --------------------------------------------------------------------------------
     Fault("view-not-rrd", ["view", "{w}/x.rrd", "--screenshot", "{w}/s.png"], text("x.rrd", "not a recording"),
           ("x.rrd",)),

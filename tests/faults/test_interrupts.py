@@ -93,11 +93,12 @@ def state_of(dest: Path, old: dict[str, str], old_written: str) -> str:
     return "new"
 
 
-def interrupt_many(dest: Path, args: list[str], seed: int, full_s: float, user_file: str = "notes.txt"):
+def interrupt_many(dest: Path, args: list[str], seed: int, full_s: float, user_file: str = "notes.txt",
+                   stops: int = N):
     (dest / user_file).write_text("the user's own notes\n")
     rng = random.Random(seed)
     outcomes = {"old": 0, "new": 0}
-    for i in range(N):
+    for i in range(stops):
         old = snapshot(dest)
         old_written = (read_manifest(dest) or {}).get("written_at", "")
         after = rng.uniform(0.2, full_s * 1.05) if i % 2 == 0 else rng.uniform(0.7 * full_s, full_s * 1.05)
@@ -180,10 +181,21 @@ def test_synth_interrupted(tmp_path):
     assert outcomes["old"] and outcomes["new"], outcomes
 
 
-@pytest.mark.skip(reason="package: demo does not write its outputs as one ResultSet yet (remove this mark when it does)")
+#: A demo run costs a minute or more (three subjects rendered, calibrated, processed), so it is
+#: stopped fewer times than the others; its sets are the same jawcore.atomic.ResultSet, nested
+#: (each process and the replay commit inside the demo's staging folder).
+DEMO_STOPS = min(N, 4)
+
+
 def test_demo_interrupted(tmp_path):
     dest = tmp_path / "demo"
     args = ["demo", "--out", str(dest), "--seconds", "2"]  # the same chain on shortened subjects
     full = run_to_end(args)
-    outcomes = interrupt_many(dest, args, 5, full)
-    assert outcomes["old"] and outcomes["new"], outcomes
+    outcomes = interrupt_many(dest, args, 5, full, stops=DEMO_STOPS)
+    assert outcomes["old"], outcomes
+    # So few stops rarely fall past the end: a run to the end must then replace the set, whole.
+    if not outcomes["new"]:
+        old, old_written = snapshot(dest), read_manifest(dest)["written_at"]
+        run_to_end(args)
+        assert state_of(dest, old, old_written) == "new"
+        assert (dest / "notes.txt").read_text() == "the user's own notes\n"

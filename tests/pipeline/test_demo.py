@@ -11,6 +11,7 @@ verifies. The demo's last stage (writing demo.rrd) interrupted leaves it complet
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import signal
@@ -21,6 +22,7 @@ import pandas as pd
 import pytest
 
 from pipeline import demo, tables
+from pipeline.files import parquet_metadata
 from pipeline.rerun_log.readback import read_rrd, timelines, verify
 from tests.installed import installed
 from tests.pipeline.interrupt import interrupt_while_logging, pause_after
@@ -72,6 +74,37 @@ def test_every_recording_the_demo_wrote_verifies(demo_run):
         ok, output = verify(f)
         assert ok, f"{f}: {output}"
     assert list(out.rglob(".*.part")) == []
+
+
+def _recorded_text(path: Path) -> str:
+    """What a file records, decoded: a recording's every component and property, a Parquet
+    file's schema metadata and string columns, any other file's bytes."""
+    if path.suffix == ".rrd":
+        import rerun.chunk as rrc
+
+        return " ".join(str(c.to_record_batch().to_pylist()) for c in rrc.RrdReader(str(path)).stream())
+    if path.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(path)
+        return str(table.schema.metadata) + str([c.to_pylist() for c in table.columns if str(c.type) == "string"])
+    return path.read_bytes().decode("utf-8", errors="replace")
+
+
+def test_every_path_the_demo_records_names_its_folder(demo_run):
+    """The demo is one set staged in a hidden folder: no file of it names that folder (metadata,
+    provenance, manifests, reports, the recordings' panels); they name d/, where it ends up."""
+    out, _, _ = demo_run
+    files = [p for p in out.rglob("*") if p.is_file() and p.suffix != ".mp4"]
+    assert len(files) > 60
+    staged = [str(p.relative_to(out)) for p in files if ".jawlab-staging" in _recorded_text(p)]
+    assert staged == []
+    for name in _subjects(out):  # `jawlab demo --out d`: d/sessions/<name>, as the user named the folder
+        assert f"d/sessions/{name}/session.toml [processing]" in _recorded_text(out / "processed" / name / "process.rrd")
+        assert parquet_metadata(out / "processed" / name / "jaw_pose.parquet")["source"] == f"d/sessions/{name}"
+    manifest = json.loads((out / ".jawlab-set.json").read_text())
+    assert manifest["command"] == "demo" and "demo.rrd" in manifest["files"]
+    assert all((out / f).is_file() for f in manifest["files"])
 
 
 def test_demo_rrd_holds_each_session_as_processed(demo_run):
