@@ -5,8 +5,9 @@ output), is pinned in tests/test_figures.py at about 1.5x the value measured whe
 pinned (`PINS`; a regression past that fails CI), and writes its README row from the same
 measurement: `python -m tests.figures` prints the figures, `python -m tests.figures --write`
 rewrites those rows of README.md (each found by its "reproduce" cell). So the README says
-what the tests hold, measured in one run. Figures of the closed loop only, for now: each is
-a few simulated seconds; the others are held by their own tests (see the README).
+what the tests hold, measured in one run. Figures of the closed loop and of the robot's models
+against MuJoCo, scikit-fuzzy and their own inverse (each a few seconds); the others are held
+by their own tests (see the README).
 """
 
 from __future__ import annotations
@@ -118,6 +119,79 @@ FIGURES = [
                      f"design: docs/replay.md) |"),
 ]
 
+
+# --- the robot's models against their independent references (MuJoCo, scikit-fuzzy, inverse kinematics)
+# Measured at pinning (package, session 2): inverse dynamics vs MuJoCo worst 5.1e-15 N; forward
+# kinematics 7.6e-13 m and 1.19e-11 rad worst, 3-5 Newton iterations; fuzzy block vs scikit-fuzzy
+# 5.8e-15 over 1089 inputs. (The tests beside them hold 1e-6 N, 1e-9 m and rad, 1e-9: 1e2-1e8x looser.)
+PINS.update({
+    "dynamics_vs_mujoco_n": 7.7e-15,
+    "fk_position_m": 1.15e-12,
+    "fk_angle_rad": 1.8e-11,
+    "fk_iterations_max": 7,
+    "fuzzy_vs_skfuzzy": 8.7e-15,
+})
+
+
+def dynamics() -> dict[str, float]:
+    """Leg forces of our inverse dynamics beside MuJoCo's mj_inverse on the same closed chain,
+    along 1.2 s of chewing at 500 Hz with all six DOF moving (tests/replay/test_dynamics.py)."""
+    import numpy as np
+
+    from replay import dynamics as dyn
+    from replay.robot import load_robot
+    from tests.replay.mujoco_model import MujocoRobot
+    from tests.replay.trajectories import chewing
+
+    robot = load_robot()
+    _, p, R, twist, twist_dot = chewing(robot, np.arange(0.0, 1.2, 0.002))
+    f = dyn.inverse_dynamics(robot, p, R, twist, twist_dot)
+    return {"dynamics_vs_mujoco_n": float(np.abs(f - MujocoRobot(robot).inverse_leg_forces(p, R, twist, twist_dot)).max())}
+
+
+def kinematics() -> dict[str, float]:
+    """Forward kinematics of the leg lengths inverse kinematics gives for 2000 poses of Table III's
+    workspace: how far from the pose it started from, and Newton's iterations from home."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from replay import kinematics as kin
+    from replay.robot import load_robot
+    from tests.replay.test_kinematics import workspace_poses
+
+    robot = load_robot()
+    p, R = kin.pose_to_matrix(workspace_poses(robot, 2000, seed=4))
+    fk = kin.forward_kinematics(robot, kin.inverse_kinematics(robot, p, R)[0])
+    angle = (Rotation.from_matrix(fk.R) * Rotation.from_matrix(R).inv()).magnitude()
+    return {"fk_position_m": float(np.abs(fk.p - p).max()), "fk_angle_rad": float(angle.max()),
+            "fk_iterations_min": int(fk.iterations.min()), "fk_iterations_max": int(fk.iterations.max())}
+
+
+def fuzzy_block() -> dict[str, float]:
+    """The fuzzy block (batched) beside scikit-fuzzy's Mamdani ControlSystem on the inputs of
+    tests/replay/test_fuzzy.py (the rule grid, its edges and random points)."""
+    import numpy as np
+
+    from replay.control import load_control
+    from replay.fuzzy import evaluate_batch
+    from tests.replay.test_fuzzy import cross_check_inputs, skfuzzy_outputs
+
+    system = load_control().fuzzy
+    e, r = cross_check_inputs(system)
+    diff = np.abs(evaluate_batch(system, e, r) - skfuzzy_outputs(system, e, r))
+    return {"fuzzy_vs_skfuzzy": float(diff.max()), "fuzzy_inputs": int(e.size)}
+
+
+FIGURES += [
+    Figure("`pytest tests/replay/test_dynamics.py`", dynamics,
+           lambda m: f"| inverse dynamics vs MuJoCo, 1.2 s of 6-DOF chewing | worst {m['dynamics_vs_mujoco_n']:.1e} N |"),
+    Figure("`pytest tests/replay/test_kinematics.py`", kinematics,
+           lambda m: f"| forward(inverse kinematics) over 2000 Table III poses | {m['fk_position_m']:.1e} m, "
+                     f"{m['fk_angle_rad']:.1e} rad; {m['fk_iterations_min']}-{m['fk_iterations_max']} Newton "
+                     f"iterations |"),
+    Figure("`pytest tests/replay/test_fuzzy.py`", fuzzy_block,
+           lambda m: f"| fuzzy block vs scikit-fuzzy, {m['fuzzy_inputs']} inputs | {m['fuzzy_vs_skfuzzy']:.1e} |"),
+]
 
 def readme_with(text: str, rows: dict[str, str]) -> str:
     """README text with the row ending in each `reproduce` cell replaced by its new first cells."""

@@ -1,4 +1,4 @@
-"""The README's closed-loop figures, held at about 1.5x what they measure (tests/figures.py).
+"""The README's closed-loop and robot-model figures, held at about 1.5x what they measure (tests/figures.py).
 
 A bound on an error or a time is an upper one; a ratio ("times below pure impedance") is held
 from below. The same measurement writes the README rows (`python -m tests.figures --write`),
