@@ -195,9 +195,9 @@ def demo(out: str | Path = Path("out/demo"), *, seconds: float | None = None, ov
         steps.start("workspace")
         staged = [root / "processed" / s.name for s in sessions]
         pooled = pooled_workspace(staged, out=root / "workspace.csv", paper=True)
-        pooled_text = final_text(pooled.text)
-        steps.done("workspace", "\n".join([pooled_text, *(f"warning: {final_text(w)}" for w in pooled.warnings),
-                                           "written: " + ", ".join(final_text(str(f)) for f in pooled.files)]))
+        # the table and its warnings, as `jawlab workspace` prints them (the summary and demo.rrd show both)
+        pooled_text = final_text("\n".join([pooled.text, *(f"warning: {w}" for w in pooled.warnings)]))
+        steps.done("workspace", "\n".join([pooled_text, "written: " + ", ".join(final_text(str(f)) for f in pooled.files)]))
 
         steps.start("replay")
         replayed, trajectory, span = replay_trajectory([(s.name, p) for s, p in zip(sessions, staged)],
@@ -243,7 +243,21 @@ def run(args) -> int:
     result = demo(args.out, seconds=getattr(args, "seconds", None), overwrite=bool(getattr(args, "overwrite", False)))
     print(summary_text(result))
     sys.stdout.flush()
+    for line in warnings(result):  # where the user sees them, as each command says its own
+        print(f"jawlab demo: warning: {line}", file=sys.stderr)
     return 0
+
+
+def warnings(result: DemoResult) -> list[str]:
+    """The warnings of the demo's steps: each session's (process) and the replay's (a stop, a
+    force not reached)."""
+    out = [f"{s.name}: {w}" for s in result.sessions for w in s.warnings]
+    m = result.replay_metrics
+    if m.get("stopped"):
+        out.append(f"replay: the robot was stopped at {m['stopped_at_s']:.3f} s: {m['stop_reason']}")
+    if m.get("reached") is False:
+        out.append(f"replay: reached: false: {m['not_reached_reason']}")
+    return out
 
 
 def replay_trajectory(processed: list[tuple[str, Path]], folder: Path) -> tuple[str, Path, tuple[float, float]]:

@@ -107,6 +107,17 @@ def test_every_path_the_demo_records_names_its_folder(demo_run):
     assert all((out / f).is_file() for f in manifest["files"])
 
 
+def test_every_warning_of_the_sessions_is_on_stderr(demo_run):
+    """What each session's files record as warnings, the demo says on stderr, naming the session
+    (the demo calls process() itself, which leaves the printing to the command)."""
+    out, _, _ = demo_run
+    err = _CACHE["run"][3]
+    said = [line for line in err.splitlines() if line.startswith("jawlab demo: warning: ")]
+    recorded = [f"jawlab demo: warning: {name}: {w}" for name in _subjects(out)
+                for w in json.loads(parquet_metadata(out / "processed" / name / "jaw_pose.parquet")["warnings"])]
+    assert recorded and said[:len(recorded)] == recorded
+
+
 def test_demo_rrd_holds_each_session_as_processed(demo_run):
     out, _, e = demo_run
     assert timelines(out / "demo.rrd") == {"frame": "sequence", "time": "duration", "sim_time": "duration"}
