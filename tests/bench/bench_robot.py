@@ -1,7 +1,9 @@
 """Robot benchmarks: inverse kinematics, forward kinematics, inverse dynamics.
 
-Peers measured in the same run: a per-pose loop (IK), scipy.optimize.root on the same
-equations (FK), MuJoCo's mj_inverse per sample (inverse dynamics).
+Peers measured in the same run, timed in turn with ours (common.run_times_pair): the textbook
+batched numpy IK (one matmul for the rotated platform points, norms, unit vectors: what anyone
+would write; checked equal to ours first), scipy.optimize.root on the same equations (FK), and
+MuJoCo's mj_inverse per sample (inverse dynamics; MuJoCo has no batched call).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from replay.dynamics import inverse_dynamics
 from replay.kinematics import forward_kinematics, inverse_kinematics, pose_to_matrix
 from replay.robot import load_robot
-from tests.bench.common import Row, rate_row, run_times
+from tests.bench.common import Row, rate_row, run_times, run_times_pair
 from tests.replay.mujoco_model import MujocoRobot
 from tests.replay.trajectories import chewing
 
@@ -36,15 +38,18 @@ def bench(repeats: int) -> list[Row]:
     # Inverse kinematics, N = 100,000 poses.
     n = 100_000
     p, R = pose_to_matrix(_workspace_poses(robot, n))
-    loop_n = 2_000
 
-    def ik_loop():
-        for k in range(loop_n):
-            np.linalg.norm(p[k] + robot.platform_points @ R[k].T - robot.base_points, axis=1)
+    def ik_numpy():
+        legs = p[:, None, :] + (R @ robot.platform_points.T).swapaxes(1, 2) - robot.base_points  # (N, 6, 3)
+        q = np.linalg.norm(legs, axis=2)
+        return q, legs / q[..., None]
 
+    ours_ik, peer_ik = inverse_kinematics(robot, p, R), ik_numpy()
+    if not all(np.abs(a - b).max() < 1e-12 for a, b in zip(ours_ik, peer_ik)):
+        raise AssertionError("the peer's leg lengths or unit vectors differ from ours: not the same computation")
     rows.append(rate_row("inverse kinematics, N = 100,000 poses (lengths + unit vectors)",
                          lambda: inverse_kinematics(robot, p, R), n, "poses/s", repeats,
-                         peer_fn=ik_loop, peer_count=loop_n, peer_name="per-pose numpy loop"))
+                         peer_fn=ik_numpy, peer_name="numpy batched matmul IK"))
 
     # Forward kinematics: one solve from home to a random workspace pose, and batched.
     poses = _workspace_poses(robot, 200, seed=1)
@@ -65,8 +70,7 @@ def bench(repeats: int) -> list[Row]:
             sol = root(residual, np.r_[robot.home_position, 0, 0, 0], args=(k,), method="hybr", tol=1e-13)
             assert sol.success
 
-    ours = [t / len(lengths) * 1e6 for t in run_times(fk_each, repeats)]
-    peer = [t / len(lengths) * 1e6 for t in run_times(fk_scipy, repeats)]
+    ours, peer = ([t / len(lengths) * 1e6 for t in times] for times in run_times_pair(fk_each, fk_scipy, repeats))
     rows.append(Row("forward kinematics, one solve from home (Newton on SE(3))", statistics.median(ours), "us/solve",
                     statistics.median(peer), "scipy root (hybr)", higher_is_better=False,
                     spread=(min(ours), max(ours)),
