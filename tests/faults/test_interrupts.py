@@ -109,6 +109,14 @@ def interrupt_many(dest: Path, args: list[str], seed: int, full_s: float, user_f
         outcomes[state] += 1
         assert (dest / user_file).read_text() == "the user's own notes\n"
         time.sleep(0.01)  # distinct manifest times
+    if not outcomes["new"]:
+        # The stops fall past the end only as often as a run is not slower than the one measured,
+        # which a loaded machine does not promise: a run to the end must then replace the set, whole.
+        old, old_written = snapshot(dest), (read_manifest(dest) or {}).get("written_at", "")
+        run_to_end(args)
+        assert state_of(dest, old, old_written) == "new"
+        assert (dest / user_file).read_text() == "the user's own notes\n"
+        outcomes["new"] += 1
     leftovers = [p.name for p in dest.parent.iterdir() if p.name.startswith(f".{dest.name}.")]
     recover(dest)
     assert not [p.name for p in dest.parent.iterdir() if p.name.startswith(f".{dest.name}.")
@@ -192,10 +200,4 @@ def test_demo_interrupted(tmp_path):
     args = ["demo", "--out", str(dest), "--seconds", "2"]  # the same chain on shortened subjects
     full = run_to_end(args)
     outcomes = interrupt_many(dest, args, 5, full, stops=DEMO_STOPS)
-    assert outcomes["old"], outcomes
-    # So few stops rarely fall past the end: a run to the end must then replace the set, whole.
-    if not outcomes["new"]:
-        old, old_written = snapshot(dest), read_manifest(dest)["written_at"]
-        run_to_end(args)
-        assert state_of(dest, old, old_written) == "new"
-        assert (dest / "notes.txt").read_text() == "the user's own notes\n"
+    assert outcomes["old"] and outcomes["new"], outcomes
