@@ -189,10 +189,11 @@ def test_synth_interrupted(tmp_path):
     assert outcomes["old"] and outcomes["new"], outcomes
 
 
-#: A demo run costs a minute or more (three subjects rendered, calibrated, processed), so it is
-#: stopped fewer times than the others; its sets are the same jawcore.atomic.ResultSet, nested
-#: (each process and the replay commit inside the demo's staging folder).
-DEMO_STOPS = min(N, 4)
+#: A demo run costs a minute or more (three subjects rendered, calibrated, processed), so the
+#: suite stops it fewer times than the others; JAWLAB_DEMO_INTERRUPTS=30 runs the issue's 30
+#: (about half an hour). Its sets are the same jawcore.atomic.ResultSet, nested (each process
+#: and the replay commit inside the demo's staging folder).
+DEMO_STOPS = int(os.environ.get("JAWLAB_DEMO_INTERRUPTS", min(N, 4)))
 
 
 def test_demo_interrupted(tmp_path):
@@ -200,4 +201,5 @@ def test_demo_interrupted(tmp_path):
     args = ["demo", "--out", str(dest), "--seconds", "2"]  # the same chain on shortened subjects
     full = run_to_end(args)
     outcomes = interrupt_many(dest, args, 5, full, stops=DEMO_STOPS)
+    print(f"demo: {DEMO_STOPS} stops: {outcomes}")
     assert outcomes["old"] and outcomes["new"], outcomes
