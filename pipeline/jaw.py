@@ -53,6 +53,8 @@ from jawcore import rigid
 from jawcore.errors import InputError
 from jawcore.runs import runs as gap_runs
 
+from .rest import not_seen_at_rest
+
 #: The convention, as written into the output files' metadata.
 CONVENTION = (
     "mandible pose relative to the skull, from the rest (closed-mouth) pose; skull frame {H} and "
@@ -144,8 +146,7 @@ def body_templates(positions: np.ndarray, marker_set: MarkerSet, rest: np.ndarra
     x = np.asarray(positions, dtype=float)[np.asarray(rest, dtype=bool)]
     if x.shape[0] < 1:
         raise InputError(f"{source}: the rest segment has no frames")
-    seen = ~np.isnan(x).any(axis=-1)
-    never = [n for n, s in zip(marker_set.names, seen.any(axis=0)) if not s]
+    never = not_seen_at_rest(positions, rest, marker_set.names)
     if never:
         raise InputError(f"{source}: marker{'s' if len(never) > 1 else ''} {', '.join(never)} "
                          f"not seen in the rest segment ({x.shape[0]} frames): no template for its body")

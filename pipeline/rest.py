@@ -56,16 +56,20 @@ def moving_frames_allowed(n_frames: int) -> int:
     return max(2, int(STRAY_FRACTION * n_frames))
 
 
+def not_seen_at_rest(positions: np.ndarray, rest: np.ndarray, names: Sequence[str]) -> list[str]:
+    """The names (of `names`, the M markers') of the markers (F, M, 3) never seen in the frames `rest` (F,)."""
+    seen = ~np.isnan(np.asarray(positions, dtype=float)[np.asarray(rest, dtype=bool)]).any(axis=-1).any(axis=0)
+    return [n for n, s in zip(names, seen) if not s]
+
+
 def check_rest(positions: np.ndarray, time_s: np.ndarray, rest: np.ndarray, limit_m: float, source: str,
                origin: str, names: Sequence[str]) -> RestFit:
     """`rest_fit`, refused with InputError when a marker (of `names`, the M markers' names) is never
     seen inside the segment, or when the jaw moved inside it (more than `moving_frames_allowed`
     frames above `limit_m`), naming the markers or the times."""
-    inside = np.asarray(rest, dtype=bool)
-    never = [n for n, seen in zip(names, np.isfinite(np.asarray(positions)[inside]).all(axis=-1).any(axis=0))
-             if not seen]
+    never = not_seen_at_rest(positions, rest, names)
     if never:
-        t = np.asarray(time_s)[inside] - float(np.asarray(time_s)[0])
+        t = np.asarray(time_s)[np.asarray(rest, dtype=bool)] - float(np.asarray(time_s)[0])
         raise InputError(f"{source}: marker{'s' if len(never) > 1 else ''} {', '.join(never)} not seen in the rest "
                          f"segment {t[0]:.2f}-{t[-1]:.2f} s (from {origin}): no rest shape to measure from")
     fit = rest_fit(positions, rest, limit_m, source)
