@@ -76,6 +76,23 @@ def test_untracked_frames_have_no_pose(rendered_session, tmp_path):
     assert np.abs(np.delete(pose, 30, axis=0)).max() < 1e-12
 
 
+def _write_6d_export_of_the_truth(rendered_session, path, skull: str, mandible: str):
+    """A QTM 6D export at `path` of the rendered session's true head and mandible poses, the bodies
+    named `skull` and `mandible`, the mandible body's frame not the anatomical one (any frame fixed
+    to the mandible); returns the truth's time_s (F,) s and jaw pose (F, 6)."""
+    truth_dir = rendered_session.folder / "truth"
+    time_s, jaw = tables.read_jaw_pose(truth_dir / "jaw_pose.parquet")
+    _, head = tables.read_jaw_pose(truth_dir / "head_pose.parquet")
+    marker_set = load_marker_set(DEFAULT_MARKER_SET)
+    R_H, t_H = Rotation.from_euler("xyz", head[:, 3:]).as_matrix(), head[:, :3]
+    R_J, t_J = pose_to_transform(jaw, marker_set.reference_point)
+    off_R, off_t = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix(), np.array([0.01, -0.02, 0.03])
+    R_M = R_H @ R_J @ off_R
+    t_M = t_H + np.einsum("fij,fj->fi", R_H, t_J + np.einsum("fij,j->fi", R_J, off_t))
+    path.write_bytes(qtm_6d_tsv(time_s, {skull: (R_H, t_H), mandible: (R_M, t_M)}, 100.0).encode("latin-1"))
+    return time_s, jaw
+
+
 def test_the_stages_on_the_bodies_virtual_markers_give_the_truths_jaw_pose(rendered_session, tmp_path):
     """`jawlab process`'s route for a 6DOF file: the bodies' virtual markers through the stages."""
     from pipeline import muscles
@@ -83,18 +100,9 @@ def test_the_stages_on_the_bodies_virtual_markers_give_the_truths_jaw_pose(rende
     from pipeline.process_config import load_processing_config
     from pipeline.six_dof import virtual_markers
 
-    truth_dir = rendered_session.folder / "truth"
-    time_s, jaw = tables.read_jaw_pose(truth_dir / "jaw_pose.parquet")
-    _, head = tables.read_jaw_pose(truth_dir / "head_pose.parquet")
     marker_set = load_marker_set(DEFAULT_MARKER_SET)
-    R_H, t_H = Rotation.from_euler("xyz", head[:, 3:]).as_matrix(), head[:, :3]
-    R_J, t_J = pose_to_transform(jaw, marker_set.reference_point)
-    # a mandible body whose frame is not the anatomical one (any frame fixed to the mandible)
-    off_R, off_t = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix(), np.array([0.01, -0.02, 0.03])
-    R_M = R_H @ R_J @ off_R
-    t_M = t_H + np.einsum("fij,fj->fi", R_H, t_J + np.einsum("fij,j->fi", R_J, off_t))
     path = tmp_path / "take_6D.tsv"
-    path.write_bytes(qtm_6d_tsv(time_s, {"Skull": (R_H, t_H), "Mandible": (R_M, t_M)}, 100.0).encode("latin-1"))
+    time_s, jaw = _write_6d_export_of_the_truth(rendered_session, path, "Skull", "Mandible")
     bodies = read_marker_file(path).bodies
     rest = rest_mask(time_s, 0.0, 0.8)
     markers = virtual_markers(bodies, "Skull", "Mandible", marker_set, rest, str(path))
@@ -111,17 +119,8 @@ def test_jawlab_process_on_a_qtm_6dof_export_gives_the_truths_jaw_pose(rendered_
     virtual markers), with a mandible body whose frame is not the anatomical one."""
     from pipeline import cli
 
-    truth_dir = rendered_session.folder / "truth"
-    time_s, jaw = tables.read_jaw_pose(truth_dir / "jaw_pose.parquet")
-    _, head = tables.read_jaw_pose(truth_dir / "head_pose.parquet")
-    marker_set = load_marker_set(DEFAULT_MARKER_SET)
-    R_H, t_H = Rotation.from_euler("xyz", head[:, 3:]).as_matrix(), head[:, :3]
-    R_J, t_J = pose_to_transform(jaw, marker_set.reference_point)
-    off_R, off_t = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix(), np.array([0.01, -0.02, 0.03])
-    R_M = R_H @ R_J @ off_R
-    t_M = t_H + np.einsum("fij,fj->fi", R_H, t_J + np.einsum("fij,j->fi", R_J, off_t))
     path = tmp_path / "take_6D.tsv"
-    path.write_bytes(qtm_6d_tsv(time_s, {"Head": (R_H, t_H), "Jaw": (R_M, t_M)}, 100.0).encode("latin-1"))
+    time_s, jaw = _write_6d_export_of_the_truth(rendered_session, path, "Head", "Jaw")
     labels = tmp_path / "labels.toml"
     labels.write_text('[labels]\nskull = "Head"\nmandible = "Jaw"\n')
     out = tmp_path / "out"
