@@ -13,14 +13,18 @@ import os
 import shutil
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from jawcore import provenance
 from jawcore.atomic import atomic_path, final_text, temporary_beside, write_text  # noqa: F401 (write_text: its home)
 from jawcore.errors import InputError
+
+if TYPE_CHECKING:
+    import numpy as np
+    import pandas as pd
 
 
 @contextlib.contextmanager
@@ -53,26 +57,29 @@ def write_json(path: str | os.PathLike, obj) -> None:
 
 def write_parquet(
     path: str | os.PathLike,
-    table: pd.DataFrame,
+    table: pd.DataFrame | Mapping[str, np.ndarray],
     units: Mapping[str, str],
     metadata: Mapping[str, str] | None = None,
 ) -> None:
-    """Write `table` as Parquet atomically, with each column's unit in the schema metadata.
+    """Write `table` (a DataFrame, or columns by name: arrays of one length) as Parquet atomically,
+    with each column's unit in the schema metadata.
 
     `units` maps column name to unit ("m", "mm", "deg", "s", "px", "N", "1"); every column
     must have one. `metadata` adds free key/value pairs (conventions, source, ...); the run's
     provenance (jawcore.provenance) goes under `jawlab.provenance`. Paths in the metadata that lie
     in a set being written are recorded by their final names (jawcore.atomic.final_text).
     """
-    missing = [c for c in table.columns if c not in units]
+    columns = list(table) if isinstance(table, Mapping) else list(table.columns)
+    missing = [c for c in columns if c not in units]
     if missing:
         raise ValueError(f"no unit given for columns {missing}")
-    arrow = pa.Table.from_pandas(table, preserve_index=False)
+    # columns by name need no pandas (whose import is ~0.2 s of a `jawlab replay`)
+    arrow = pa.table(dict(table)) if isinstance(table, Mapping) else pa.Table.from_pandas(table, preserve_index=False)
     fields = [
         field.with_metadata({"unit": units[field.name]}) for field in arrow.schema
     ]
     meta = dict(arrow.schema.metadata or {})
-    meta[b"jawlab.units"] = json.dumps({c: units[c] for c in table.columns}).encode()
+    meta[b"jawlab.units"] = json.dumps({c: units[c] for c in columns}).encode()
     for key, value in {**provenance.metadata(), **(metadata or {})}.items():
         meta[f"jawlab.{key}".encode()] = final_text(str(value)).encode()
     arrow = arrow.cast(pa.schema(fields, metadata=meta))

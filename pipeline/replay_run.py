@@ -33,7 +33,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from jawcore import provenance
 from jawcore.atomic import ResultSet
@@ -45,15 +44,15 @@ from replay.scenario import Scenario, finite_or_none, load_scenario
 from replay.simulate import RunResult, motion_reference, simulate, trajectory_reference
 
 from .files import write_json, write_parquet
-from .tables import pose_to_columns, read_jaw_pose, read_workspace_csv
+from .tables import pose_to_columns
 
 #: The metrics DESIGN.md lists for metrics.json, in its order, then the run's own.
 DESIGN_METRICS = ("steady_state_error_n", "overshoot_pct", "settling_time_s", "rms_error_n", "peak_force_n",
                   "sim_seconds", "wall_seconds")
 
 
-def replay_table(result: RunResult) -> tuple[pd.DataFrame, dict[str, str]]:
-    """replay.parquet's table (mm, degrees, N) and the unit of each column."""
+def replay_table(result: RunResult) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """replay.parquet's table, columns by name (mm, degrees, N), and the unit of each column."""
     cols: dict[str, np.ndarray] = {"time_s": result.time}
     cols.update(pose_to_columns(result.pose))
     cols.update(pose_to_columns(result.pose_ref, "ref_"))
@@ -73,12 +72,13 @@ def replay_table(result: RunResult) -> tuple[pd.DataFrame, dict[str, str]]:
     for name in cols:
         units[name] = ("s" if name == "time_s" else "mm" if name.endswith("_mm") else "deg" if name.endswith("_deg")
                        else "N" if name.endswith("_n") else "1")
-    return pd.DataFrame(cols), units
+    return cols, units
 
 
 def surface_from_workspace(scenario: Scenario, csv: Path, home_z: float, option: str = "") -> Scenario:
     """The scenario with its surface at home + the allowable workspace limit in z of the workspace
     table `csv` (its max z for a surface above, its min z for one below)."""
+    from .tables import read_workspace_csv
     if not csv.is_file():
         raise InputError(f"{option + ' ' if option else ''}{csv}: no such file (a workspace.csv gives the "
                          f"contact surface: its z limit)")
@@ -115,6 +115,8 @@ def prepare(scenario_path: str | Path, trajectory: Path | None, surface: str | P
         scenario = surface_option(scenario, surface, home_z)
     reference = None
     if trajectory is not None:
+        from .tables import read_jaw_pose
+
         trajectory = Path(trajectory)
         time_s, pose = read_jaw_pose(trajectory)
         reference = trajectory_reference(robot, time_s, pose, dt, str(trajectory))

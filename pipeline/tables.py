@@ -18,15 +18,18 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from capture.trajectories import MarkerTrajectories, check_rate
 from jawcore import provenance
 from jawcore.errors import InputError
 
 from .files import atomic_path, parquet_metadata, read_parquet, write_parquet
+
+if TYPE_CHECKING:  # pandas is imported where a table is built or read: `jawlab replay` writes without it
+    import pandas as pd
 
 MARKER_COLUMNS = ("frame", "time_s", "marker", "x_m", "y_m", "z_m", "reproj_px", "n_views")
 MARKER_UNITS = {"frame": "1", "time_s": "s", "marker": "1", "x_m": "m", "y_m": "m", "z_m": "m",
@@ -51,6 +54,7 @@ WORKSPACE_ROWS = ("min", "max")
 
 def markers_to_frame(markers: MarkerTrajectories) -> pd.DataFrame:
     """MarkerTrajectories -> the long markers table (rows ordered by frame, then marker)."""
+    import pandas as pd
     n_frames, n_markers = markers.positions.shape[:2]
     frame = np.repeat(np.arange(n_frames), n_markers)
     return pd.DataFrame({
@@ -67,6 +71,7 @@ def markers_to_frame(markers: MarkerTrajectories) -> pd.DataFrame:
 
 def markers_from_frame(table: pd.DataFrame, source: str = "markers table") -> MarkerTrajectories:
     """The long markers table -> MarkerTrajectories (markers in order of first appearance)."""
+    import pandas as pd
     absent = [c for c in MARKER_COLUMNS if c not in table.columns]
     if absent:
         raise InputError(f"{source}: missing columns {', '.join(absent)}")
@@ -131,6 +136,7 @@ def pose_from_columns(table: pd.DataFrame, prefix: str = "") -> np.ndarray:
 
 def pose_to_frame(time_s: np.ndarray, pose: np.ndarray) -> pd.DataFrame:
     """time (F,) s and pose (F, 6) m, rad -> the jaw-pose table (mm, degrees)."""
+    import pandas as pd
     return pd.DataFrame({"time_s": np.asarray(time_s, dtype=float), **pose_to_columns(pose)})
 
 
@@ -146,6 +152,7 @@ def pose_from_frame(table: pd.DataFrame, source: str = "jaw pose table") -> tupl
 
 def check_numbers(column: pd.Series, source: str) -> None:
     """InputError naming `source`, the column and the first cell (row from 1) that is not a number."""
+    import pandas as pd
     if pd.api.types.is_numeric_dtype(column) and not pd.api.types.is_bool_dtype(column):
         return
     parsed = pd.to_numeric(column, errors="coerce")
@@ -170,6 +177,7 @@ def read_jaw_pose(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
 def write_muscles(path: str | os.PathLike, time_s: np.ndarray, names: Sequence[str], lengths_m: np.ndarray,
                   metadata: Mapping[str, str] | None = None) -> None:
     """time (F,) s, lengths (F, K) m -> muscles.parquet (one column per muscle, mm)."""
+    import pandas as pd
     table = pd.DataFrame({"time_s": np.asarray(time_s, dtype=float)})
     for k, name in enumerate(names):
         table[name] = np.asarray(lengths_m, dtype=float)[:, k] * 1e3
@@ -187,6 +195,7 @@ def read_muscles(path: str | os.PathLike) -> tuple[np.ndarray, tuple[str, ...], 
 
 def workspace_to_frame(lower: np.ndarray, upper: np.ndarray) -> pd.DataFrame:
     """Per-DOF bounds (6,) in m, rad -> the workspace table (rows min, max; mm, degrees)."""
+    import pandas as pd
     scale = np.array([1e3, 1e3, 1e3, 180 / np.pi, 180 / np.pi, 180 / np.pi])
     return pd.DataFrame([np.asarray(lower) * scale, np.asarray(upper) * scale],
                         index=pd.Index(WORKSPACE_ROWS, name="bound"), columns=list(WORKSPACE_COLUMNS))
@@ -203,6 +212,7 @@ def write_workspace_csv(path: str | os.PathLike, table: pd.DataFrame) -> None:
 
 def read_workspace_csv(path: str | os.PathLike) -> pd.DataFrame:
     """workspace.csv -> the table: rows min, max; columns x_mm y_mm z_mm (mm), rx_deg ry_deg rz_deg (deg)."""
+    import pandas as pd
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")

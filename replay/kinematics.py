@@ -2,7 +2,7 @@
 Jacobian (eq. 4) and its inverse (eq. 5), conditioning, forward kinematics.
 
 Conventions (TEAM.md): a pose is (N, 6) [x, y, z, rx, ry, rz] in m and rad with
-R = Rotation.from_euler("xyz", [rx, ry, rz]) (extrinsic x-y-z, R = Rz Ry Rx), mapping
+R = Rz(rz) Ry(ry) Rx(rx) (extrinsic x-y-z, scipy's Rotation.from_euler("xyz", ...)), mapping
 platform-frame vectors into the base frame. A twist is (N, 6) [v, w]: velocity of the
 platform origin and angular velocity, both in the base frame. The paper writes eq. 1
 with R^T b_i for its own R; here R b_i is the platform point in base axes.
@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from jawcore.errors import InputError
 from jawcore.rigid import rotation_exp, skew  # noqa: F401 (re-exported: replay's modules take them from here)
@@ -27,18 +26,54 @@ class ForwardKinematicsError(InputError):
 
 # --- poses -------------------------------------------------------------------------------
 
+def euler_to_matrix(angles: np.ndarray) -> np.ndarray:
+    """(N, 3) extrinsic x-y-z angles [rx, ry, rz] (rad) -> (N, 3, 3) R = Rz(rz) Ry(ry) Rx(rx).
+
+    scipy's Rotation.from_euler("xyz") (tests/replay/test_kinematics.py compares them), written out
+    because importing scipy.spatial costs ~0.3 s of a `jawlab replay` meant to take under 1 s."""
+    a, b, c = np.moveaxis(np.asarray(angles, dtype=float), -1, 0)
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    return np.stack([np.stack([cb * cc, sa * sb * cc - ca * sc, ca * sb * cc + sa * sc], -1),
+                     np.stack([cb * sc, sa * sb * sc + ca * cc, ca * sb * sc - sa * cc], -1),
+                     np.stack([-sb, sa * cb, ca * cb], -1)], -2)
+
+
+def matrix_to_euler(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices -> (N, 3) extrinsic x-y-z angles [rx, ry, rz] (rad), the inverse of
+    euler_to_matrix with ry in [-90, 90] deg and rx, rz in (-180, 180] deg (scipy's as_euler("xyz")).
+    At ry = +-90 deg (gimbal lock, far outside the robot's joint limits) rz is taken as 0."""
+    R = np.asarray(R, dtype=float)
+    cos_b = np.hypot(R[..., 0, 0], R[..., 1, 0])
+    locked = cos_b < 1e-9
+    b = np.arctan2(-R[..., 2, 0], cos_b)
+    a = np.where(locked, np.arctan2(-R[..., 1, 2], R[..., 1, 1]), np.arctan2(R[..., 2, 1], R[..., 2, 2]))
+    c = np.where(locked, 0.0, np.arctan2(R[..., 1, 0], R[..., 0, 0]))
+    return np.stack([a, b, c], -1)
+
+
+def euler_to_quaternion(angles: np.ndarray) -> np.ndarray:
+    """(N, 3) extrinsic x-y-z angles (rad) -> (N, 4) unit quaternions [x, y, z, w] of the same rotation
+    (q = q_z(rz) q_y(ry) q_x(rx); scipy's from_euler("xyz").as_quat() up to sign)."""
+    half = 0.5 * np.asarray(angles, dtype=float)
+    cr, sr = np.cos(half[..., 0]), np.sin(half[..., 0])
+    cp, sp = np.cos(half[..., 1]), np.sin(half[..., 1])
+    cy, sy = np.cos(half[..., 2]), np.sin(half[..., 2])
+    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+                     cr * cp * cy + sr * sp * sy], -1)
+
+
 def pose_to_matrix(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, 6) or (6,) pose vectors -> p (N, 3) m, R (N, 3, 3)."""
     pose = np.atleast_2d(np.asarray(pose, dtype=float))
     if pose.shape[-1] != 6:
         raise InputError(f"pose must have 6 columns [x, y, z, rx, ry, rz], got shape {pose.shape}")
-    return pose[:, :3].copy(), Rotation.from_euler("xyz", pose[:, 3:]).as_matrix().reshape(-1, 3, 3)
+    return pose[:, :3].copy(), euler_to_matrix(pose[:, 3:]).reshape(-1, 3, 3)
 
 
 def matrix_to_pose(p: np.ndarray, R: np.ndarray) -> np.ndarray:
     """p (N, 3), R (N, 3, 3) -> (N, 6) pose vectors [x, y, z, rx, ry, rz]."""
     p = np.atleast_2d(p)
-    return np.hstack([p, Rotation.from_matrix(np.reshape(R, (-1, 3, 3))).as_euler("xyz")])
+    return np.hstack([p, matrix_to_euler(np.reshape(R, (-1, 3, 3)))])
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

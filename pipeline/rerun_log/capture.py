@@ -16,17 +16,18 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import rerun as rr
 
-from capture.camera import Camera, Rig
-from capture.trajectories import MarkerTrajectories
-from capture.video import mp4_for_viewer
-
 from .common import (MANDIBLE_COLOR, SKULL_COLOR, capture_indexes, log_series_style, palette,
                      ragged, rgb, send_scalars)
 from .recording import FRAME, TIME
+
+if TYPE_CHECKING:  # the capture modules are imported where used: the robot's logging (entity) needs none of them
+    from capture.camera import Camera, Rig
+    from capture.trajectories import MarkerTrajectories
 
 
 def entity(root: str, *parts: str) -> str:
@@ -94,6 +95,8 @@ def log_video(rec: rr.RecordingStream, camera: str, video: str | Path, frames: n
     number of video frames.
     """
     path = camera_entity(root, camera) + "/video"
+    from capture.video import mp4_for_viewer
+
     source = mp4_for_viewer(video)  # an AVI or MOV of the lab's, as an MP4 the viewer plays
     asset = (rr.AssetVideo(path=source) if isinstance(source, Path)
              else rr.AssetVideo(contents=source, media_type="video/mp4"))

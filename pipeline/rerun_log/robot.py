@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
-from scipy.spatial.transform import Rotation
+
+from replay.kinematics import euler_to_matrix, euler_to_quaternion
 
 from .blueprint import ROBOT_METRICS, quiet_corner, replay_blueprint
 from .capture import entity
@@ -122,10 +123,9 @@ def log_robot_run(rec: rr.RecordingStream, run: RobotRun, base_points: np.ndarra
     sel = slice(None, None, stride)
     shown = indexes(sel)
     pose = np.asarray(run.pose, dtype=float)[sel]
-    rotation = Rotation.from_euler("xyz", pose[:, 3:])
-    R = rotation.as_matrix()
+    R = euler_to_matrix(pose[:, 3:])
     rec.send_columns(entity(root, "robot/platform"), indexes=shown,
-                     columns=rr.Transform3D.columns(translation=pose[:, :3], quaternion=rotation.as_quat()))
+                     columns=rr.Transform3D.columns(translation=pose[:, :3], quaternion=euler_to_quaternion(pose[:, 3:])))
     top = np.einsum("nij,kj->nki", R, platform_points) + pose[:, None, :3]
     n = len(pose)
     strips = np.stack([np.broadcast_to(base_points, top.shape), top], axis=2)  # (n, 6, 2, 3)

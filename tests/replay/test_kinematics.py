@@ -60,6 +60,22 @@ def test_pose_to_matrix_is_extrinsic_xyz(robot):
     assert np.allclose(kin.matrix_to_pose(p, R), poses, atol=1e-14)
 
 
+def test_euler_matrix_and_quaternion_match_scipy():
+    """The numpy Euler conversions (replay.kinematics: no scipy import in `jawlab replay`) against
+    scipy's Rotation over all angles, gimbal lock included."""
+    rng = np.random.default_rng(4)
+    angles = rng.uniform([-np.pi, -np.pi / 2, -np.pi], [np.pi, np.pi / 2, np.pi], (2000, 3))
+    angles[:3, 1] = [np.pi / 2, -np.pi / 2, 0.0]
+    ref = Rotation.from_euler("xyz", angles)
+    np.testing.assert_allclose(kin.euler_to_matrix(angles), ref.as_matrix(), atol=1e-15)
+    q, q_ref = kin.euler_to_quaternion(angles), ref.as_quat()
+    np.testing.assert_allclose(q * np.sign(np.sum(q * q_ref, axis=1))[:, None], q_ref, atol=1e-15)
+    back = kin.matrix_to_euler(ref.as_matrix())
+    np.testing.assert_allclose(Rotation.from_euler("xyz", back).as_matrix(), ref.as_matrix(), atol=1e-12)
+    regular = np.abs(np.cos(angles[:, 1])) > 1e-6
+    np.testing.assert_allclose(back[regular], ref[regular].as_euler("xyz"), atol=1e-12)
+
+
 def test_inverse_kinematics_matches_hand_evaluation_of_eq2(robot):
     angles_b = [15, 105, 135, 225, 255, 345]
     angles_p = [45, 75, 165, 195, 285, 315]
