@@ -108,15 +108,17 @@ class SweepResult:
     wall_seconds: float
 
 
-def simulate_points(robot, settings, scenarios: list) -> list[dict]:
-    """The metrics of every scenario, simulated in batches of runs that need the same sub-steps."""
+def simulate_points(robot, settings, scenarios: list, references: list) -> list[dict]:
+    """The metrics of every scenario (its reference motion in `references`, one Reference object
+    shared by the scenarios that move alike), simulated in batches of runs that need the same
+    sub-steps."""
     from replay.kinematics import pose_to_matrix
-    from replay.simulate import _batch, contact_substeps, motion_reference
+    from replay.simulate import _batch, contact_substeps
 
     from .replay_run import simulate_or_refuse
 
     dt = scenarios[0].time_step or settings.time_step
-    first = motion_reference(robot, scenarios[0], dt)
+    first = references[0]
     p0, R0 = pose_to_matrix(first.pose[:1])
     out: list[dict | None] = [None] * len(scenarios)
     groups: dict[int, list[int]] = {}
@@ -127,7 +129,8 @@ def simulate_points(robot, settings, scenarios: list) -> list[dict]:
     for members in groups.values():
         for a in range(0, len(members), BATCH):
             chunk = members[a:a + BATCH]
-            for i, r in zip(chunk, simulate_or_refuse(robot, settings, [scenarios[i] for i in chunk])):
+            for i, r in zip(chunk, simulate_or_refuse(robot, settings, [scenarios[i] for i in chunk],
+                                                      references=[references[i] for i in chunk])):
                 out[i] = r.metrics
     return out
 
@@ -156,19 +159,22 @@ def sweep(scenario: str | Path, grids: list[Grid], out: str | Path | None = None
     dest = Path(out) if out is not None else Path("out") / "sweep" / base.name
     names = ["sweep.parquet", "sweep.csv", "sweep.rrd"] + [f"{f}.png" for f in FIGURES]
     points = list(itertools.product(*[g.values.tolist() for g in grids]))
-    scenarios, rows = [], []
+    scenarios, rows, references = [], [], []
     dt = base.time_step or settings.time_step
+    motions = {}  # one reference per distinct motion (a grid of surfaces and forces has one)
     for point in points:
         s = base
         for g, v in zip(grids, point):
             s = point_scenario(s, g.key, v)
-        motion_reference(robot, s, dt)  # every point's motion within the robot's limits, before any run
+        if (s.reference, s.duration) not in motions:  # every motion within the robot's limits, before any run
+            motions[s.reference, s.duration] = motion_reference(robot, s, dt)
         for control in CONTROLS:
             scenarios.append(dataclasses.replace(s, control=control))
             rows.append((point, control))
+            references.append(motions[s.reference, s.duration])
     with ResultSet(dest, "sweep", expected=names) as rs:
         t0 = time.perf_counter()
-        metrics = simulate_points(robot, settings, scenarios)
+        metrics = simulate_points(robot, settings, scenarios, references)
         wall = time.perf_counter() - t0
         table = {g.column: np.array([p[i] for p, _ in rows]) for i, g in enumerate(grids)}
         table["control"] = np.array([c for _, c in rows])
@@ -234,7 +240,7 @@ def heatmap(path: Path, table: dict, grids: list[Grid], figure: str) -> Path:
                                                                               np.log(g.values[1] / g.values[0])):
                     setter("log")
         ax.set_title(f"{control}: {figure}")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.97, bottom=0.13, top=0.92, wspace=0.3)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path

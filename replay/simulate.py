@@ -307,7 +307,11 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
 
     ref_pose = np.stack([r.pose for r in references])  # (B, S, 6)
     ref_twist = np.stack([r.twist for r in references])
-    Q = np.stack([reference_leg_terms(robot, r.pose, r.twist) for r in references], axis=1)  # (S, B, 5, 6)
+    terms = {}  # runs given the same Reference object (a sweep's) share its terms
+    for r in references:
+        if id(r) not in terms:
+            terms[id(r)] = reference_leg_terms(robot, r.pose, r.twist)
+    Q = np.stack([terms[id(r)] for r in references], axis=1)  # (S, B, 5, 6)
     zeta_ref = side[:, None] * ref_pose[:, :, 2]  # (B, S) the reference's height along the normal
     dzeta_ref = side[:, None] * ref_twist[:, :, 2]
     l0 = np.sqrt(Q[:, :, 0])  # (S, B, 6) the unmodified reference legs
