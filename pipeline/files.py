@@ -15,9 +15,6 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import pyarrow as pa
-import pyarrow.parquet as pq
-
 from jawcore import provenance
 from jawcore.atomic import atomic_path, final_text, temporary_beside, write_text  # noqa: F401 (write_text: its home)
 from jawcore.errors import InputError
@@ -73,7 +70,9 @@ def write_parquet(
     missing = [c for c in columns if c not in units]
     if missing:
         raise ValueError(f"no unit given for columns {missing}")
-    # columns by name need no pandas (whose import is ~0.2 s of a `jawlab replay`)
+    import pyarrow as pa  # here, not above: `jawlab replay` writes its table in a child process (pipeline.forked)
+    import pyarrow.parquet as pq
+
     arrow = pa.table(dict(table)) if isinstance(table, Mapping) else pa.Table.from_pandas(table, preserve_index=False)
     fields = [
         field.with_metadata({"unit": units[field.name]}) for field in arrow.schema
@@ -89,6 +88,8 @@ def write_parquet(
 
 def read_parquet(path: str | os.PathLike, required: Sequence[str] = ()) -> pd.DataFrame:
     """Read a Parquet table, raising InputError naming the file if it is unreadable or lacks columns."""
+    import pyarrow.parquet as pq
+
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
@@ -105,6 +106,8 @@ def read_parquet(path: str | os.PathLike, required: Sequence[str] = ()) -> pd.Da
 def parquet_metadata(path: str | os.PathLike) -> dict[str, str]:
     """The jawlab key/value metadata of a Parquet file (units as JSON under 'units'); InputError
     naming the file when it is absent or not Parquet."""
+    import pyarrow.parquet as pq
+
     if not Path(path).is_file():
         raise InputError(f"{path}: no such file")
     try:

@@ -43,6 +43,7 @@ from replay.robot import load_robot
 from replay.scenario import Scenario, finite_or_none, load_scenario
 from replay.simulate import RunResult, motion_reference, simulate, trajectory_reference
 
+from . import forked
 from .files import write_json, write_parquet
 from .tables import pose_to_columns
 
@@ -235,6 +236,21 @@ def metrics_markdown(metrics: dict) -> str:
 OUTPUTS = ("replay.parquet", "metrics.json", "replay.rrd")
 
 
+#: What writing replay.parquet and replay.rrd imports (pipeline.forked.Writer: pandas because pyarrow
+#: imports it to convert any numpy array).
+WRITER_MODULES = ("pandas", "pyarrow.parquet", "pipeline.rerun_log.robot")
+
+
+def write_table_and_recording(parquet: Path, table: dict, units: dict, meta: dict, rrd: Path, result: RunResult,
+                              scenario: Scenario, robot, metrics: dict) -> None:
+    """replay.parquet and replay.rrd of a run (metrics.json's content `metrics`, shown in the recording)."""
+    from .rerun_log.robot import robot_run, write_replay_recording
+
+    write_parquet(parquet, table, units, meta)
+    write_replay_recording(rrd, robot_run(result, scenario.surface), robot.base_points, robot.platform_points,
+                           scenario.name, notes=metrics_markdown(metrics))
+
+
 @dataclass(frozen=True)
 class ReplayResult:
     """What `replay` did: the run (replay.simulate.RunResult), its scenario (with the surface it
@@ -274,7 +290,14 @@ def replay(scenario: str | Path, trajectory: str | Path | None = None, out: str 
     trajectory = Path(trajectory) if trajectory is not None else None
     scenario_, robot, settings, reference = prepare(scenario, trajectory, surface)
     dest = Path(out) if out is not None else Path("out") / "replay" / scenario_.name
-    with ResultSet(dest, "replay", expected=OUTPUTS) as rs:
+    # Every output records the files that set the run up, in full, and the inputs' content.
+    recorded = {"scenario": read_toml(scenario_.source, "scenario TOML file"),
+                "robot": read_toml(robot.source, "robot TOML file"),
+                "control": read_toml(settings.source, "controller TOML file")}
+    inputs = [scenario_.source, robot.source, settings.source] + ([trajectory] if trajectory else [])
+    with ResultSet(dest, "replay", expected=OUTPUTS) as rs, \
+            provenance.scope(settings=recorded, inputs=provenance.inputs(*inputs)), \
+            forked.writer(WRITER_MODULES) as writer:  # imports them on the other core while this one simulates
         result = simulate_or_refuse(robot, settings, [scenario_], references=reference)[0]
         metrics = metrics_json(result, scenario_, trajectory=trajectory is not None)
         table, units = replay_table(result)
@@ -286,18 +309,9 @@ def replay(scenario: str | Path, trajectory: str | Path | None = None, out: str 
                 "conventions": "platform poses in the base frame {B}: x y z of the platform origin (mm), "
                                "rx ry rz extrinsic x-y-z Euler angles (deg); leg forces positive extend the leg; "
                                "force_n the normal contact force the platform's sensor reads"}
-        from .rerun_log.robot import robot_run, write_replay_recording
-
-        # Every output records the files that set the run up, in full, and the inputs' content.
-        recorded = {"scenario": read_toml(scenario_.source, "scenario TOML file"),
-                    "robot": read_toml(robot.source, "robot TOML file"),
-                    "control": read_toml(settings.source, "controller TOML file")}
-        inputs = [scenario_.source, robot.source, settings.source] + ([trajectory] if trajectory else [])
-        with provenance.scope(settings=recorded, inputs=provenance.inputs(*inputs)):
-            write_parquet(rs.path("replay.parquet"), table, units, meta)
-            write_json(rs.path("metrics.json"), metrics)
-            write_replay_recording(rs.path("replay.rrd"), robot_run(result, scenario_.surface), robot.base_points,
-                                   robot.platform_points, scenario_.name, notes=metrics_markdown(metrics))
+        write_json(rs.path("metrics.json"), metrics)
+        writer.run(write_table_and_recording, rs.path("replay.parquet"), table, units, meta, rs.path("replay.rrd"),
+                   result, scenario_, robot, metrics)
     return ReplayResult(run=result, scenario=scenario_, robot=robot, settings=settings, metrics=metrics,
                         report=format_metrics(metrics), files=[rs.dest / name for name in OUTPUTS])
 

@@ -56,10 +56,13 @@ def contact_offset(surface: Surface, R: np.ndarray) -> np.ndarray:
     return np.einsum("nij,nj->ni", R, np.broadcast_to(surface.point, (len(R), 3)))
 
 
-def contact_wrench(surface: Surface, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def contact_wrench(surface: Surface, p: np.ndarray, R: np.ndarray,
+                   offset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normal force (N,) N and the wrench (N, 6) [force, moment about the platform origin] the
-    surface applies ON the platform, base frame, for poses p (N, 3), R (N, 3, 3)."""
-    offset = contact_offset(surface, R)
+    surface applies ON the platform, base frame, for poses p (N, 3), R (N, 3, 3); `offset`:
+    contact_offset(surface, R) if the caller has it."""
+    if offset is None:
+        offset = contact_offset(surface, R)
     z = np.reshape(p, (-1, 3))[:, 2] + offset[:, 2]
     F = contact_force(surface, z)
     fz = -surface.side * F  # pushes the platform back out of the surface

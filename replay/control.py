@@ -274,6 +274,12 @@ def guard_retreat(zeta: np.ndarray, force: np.ndarray, predicted: np.ndarray, ze
     return zeta - np.maximum(predicted - guard_force, 0.0) / stiffness
 
 
+def _clip(x, low, high):
+    """np.clip(x, low, high), the same values, without np.clip's Python-level dispatch (~2 us a call, the
+    closed loop's step makes several)."""
+    return np.minimum(np.maximum(x, low), high)
+
+
 #: Below this many runs the fuzzy block is evaluated one run at a time on floats (fuzzy.evaluate),
 #: above it in one numpy call (fuzzy.evaluate_batch): the same inference either way (both equal
 #: scikit-fuzzy's to 1e-9, tests/replay/test_fuzzy.py); numpy's per-call cost decides.
@@ -397,7 +403,7 @@ class ForceLoop:
                 e = (force_ref - force) / (self.system.error.scale * safe_ref)
                 r = self.rate / (self.system.rate.scale * safe_ref)
                 rate_g = np.where(pushing, self.system.gain.scale * fuzzy_block(self.system, pushing, e, r), rate_g)
-            gain = np.where(control, np.clip(gain + dt * rate_g, self.gain_min, self.gain_max), gain)
+            gain = np.where(control, _clip(gain + dt * rate_g, self.gain_min, self.gain_max), gain)
         f_in = np.where(closed, filter_input(gain, force_ref, force), -force)
         # The filter's output e is relative to a base: the reference while open (e = d), an anchor
         # while the force is controlled (closed: fuzzy or pure impedance). Re-based where the mode
@@ -415,10 +421,10 @@ class ForceLoop:
         # Under force control the filter's output moves at most offset_speed and stays within
         # max_offset of the anchor; where it is held there, G may not grow (anti-windup).
         step = self.offset_speed * dt
-        bounded = np.clip(np.clip(e_next, e - step, e + step), -self.max_offset, self.max_offset)
+        bounded = _clip(_clip(e_next, e - step, e + step), -self.max_offset, self.max_offset)
         limited = control & (bounded != e_next)
         e = np.where(control, bounded, e_next)
-        de = np.where(limited, np.clip(de, -self.offset_speed, self.offset_speed) * (np.abs(bounded) < self.max_offset),
+        de = np.where(limited, _clip(de, -self.offset_speed, self.offset_speed) * (np.abs(bounded) < self.max_offset),
                       de)
         gain = np.where(limited, np.minimum(gain, gain_before), gain)
         self.at_bound = control & (np.abs(e) >= self.max_offset)

@@ -342,9 +342,10 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
                 stopped[b], stop_reason[b], stop_time[b] = True, w, n * dt
                 l_hold[b] = np.clip(length[b], robot.stroke_min, robot.stroke_max)
         stopped_steps[:, n] = stopped
-        contact = contact_wrench(batch, p, R)
+        offset = contact_offset(batch, R)
+        contact = contact_wrench(batch, p, R, offset)
         F = contact[0]
-        zc = p[:, 2] + contact_offset(batch, R)[:, 2]
+        zc = p[:, 2] + offset[:, 2]
         rec["p"].append(p)
         rec["R"].append(R)
         rec["lengths"].append(length)
@@ -390,7 +391,7 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
             k = substeps[0]
         else:
             reach = np.abs(V[:, 2]) * dt * 2.0 + 1e-4
-            k = n_contact if n_contact > 1 and np.any(side * (zc - batch.z) > -reach) else 1
+            k = n_contact if n_contact > 1 and (side * (zc - batch.z) > -reach).any() else 1
         h = dt / k
         if integrator != "rk4" and (n % update_every == 0 or k not in K_cache):
             if n % update_every == 0:

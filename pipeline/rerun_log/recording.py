@@ -16,12 +16,14 @@ import signal
 import threading
 import uuid
 from collections.abc import Iterator
-
-import rerun as rr
+from typing import TYPE_CHECKING
 
 from jawcore import provenance
 
 from ..files import atomic_path
+
+if TYPE_CHECKING:  # imported where a recording is written: open_hint and the names need no Rerun
+    import rerun as rr
 
 APPLICATION_ID = "jawlab"
 
@@ -69,6 +71,8 @@ def recording(
     its footer. `name` is the recording's name shown in the viewer. The run's provenance
     (jawcore.provenance) is the recording's property `provenance`.
     """
+    import rerun as rr
+
     with _sigterm_raises(), atomic_path(path) as tmp:
         rec = rr.RecordingStream(application_id, recording_id=str(uuid.uuid4()))
         closed = False
@@ -90,6 +94,8 @@ def recording(
 def send_provenance(rec: rr.RecordingStream) -> None:
     """The run's provenance as the recording property `provenance` (shown in the viewer's
     recording panel): its headline fields, and all of it as JSON in `json`."""
+    import rerun as rr
+
     p = provenance.current()
     if p is None:
         return

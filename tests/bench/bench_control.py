@@ -135,24 +135,32 @@ def bench(repeats: int) -> list[Row]:
                     statistics.median(cpu["peer"]), peer_name, True, (min(cpu["ours"]), max(cpu["ours"])),
                     f"load average {os.getloadavg()[0]:.1f} at the end"))
 
-    # MuJoCo at the product's own step: does it hold, and at what cost per simulated second
-    from replay.plant import SimulationDiverged  # noqa: F401 - MuJoCo's blow-up is a NaN state, checked below
-
+    # MuJoCo at the product's own step, and at its own largest stable step (searched, not assumed):
+    # per simulated second, each beside ours in the same run.
     same = dataclasses.replace(scenario, duration=1.0, final_window=0.1)
 
-    def mujoco_same():
-        out = mujoco_closed_loop(robot, settings, same, dt=settings.time_step)
+    def mujoco_holds(dt: float) -> bool:
+        out = mujoco_closed_loop(robot, settings, same, dt=dt)
         return bool(np.all(np.isfinite(out["force"])) and np.abs(out["force"]).max() < 1e3)
 
-    stable = mujoco_same()
-    wall_same, _ = _interleaved(lambda: simulate(robot, settings, same), same.duration, mujoco_same, same.duration,
-                                repeats)
-    rows.append(Row(f"closed loop beside MuJoCo at the same {settings.time_step * 1e3:g} ms step",
-                    statistics.median(wall_same["ours"]), "sim s / wall s", statistics.median(wall_same["peer"]),
-                    f"MuJoCo {settings.time_step * 1e3:g} ms, PID in Python", True,
-                    (min(wall_same["ours"]), max(wall_same["ours"])),
-                    "MuJoCo at this step: " + ("stable" if stable else "diverges (its largest stable step is the "
-                                               "0.5 ms row above)")))
+    stable = mujoco_holds(settings.time_step)
+    candidates = [settings.time_step * f for f in (1.0, 0.75, 0.5, 0.375, 0.25, 0.125)]
+    largest = next((dt for dt in candidates if mujoco_holds(dt)), None)
+    for dt, what in ((settings.time_step, f"the same {settings.time_step * 1e3:g} ms step"),
+                     (largest, f"its largest stable step ({largest * 1e3:g} ms)" if largest else None)):
+        if dt is None:
+            continue
+        wall_dt, _ = _interleaved(lambda: simulate(robot, settings, same), same.duration,
+                                  lambda dt=dt: mujoco_closed_loop(robot, settings, same, dt=dt), same.duration,
+                                  repeats)
+        ours_s = [1.0 / r for r in wall_dt["ours"]]  # wall s per simulated s
+        rows.append(Row(f"closed loop beside MuJoCo at {what}, per simulated second",
+                        statistics.median(ours_s), "wall s / sim s", statistics.median(1.0 / r for r in wall_dt["peer"]),
+                        f"MuJoCo {dt * 1e3:g} ms, PID in Python", False, (min(ours_s), max(ours_s)),
+                        ("MuJoCo at this step: " + ("stable" if stable else "diverges (force not finite or "
+                                                    "past 1 kN)")) if dt == settings.time_step else
+                        f"largest of {', '.join(f'{c * 1e3:g}' for c in candidates)} ms where MuJoCo's force "
+                        f"stays finite and under 1 kN over 1 s; ours at its {settings.time_step * 1e3:g} ms"))
 
     # The sweep's batches: 100 runs of the 4 s step in one closed loop, beside the same runs one at a time
     grid = [dataclasses.replace(scenario, force_ref=f).with_surface(stiffness=k)
@@ -172,8 +180,10 @@ def bench(repeats: int) -> list[Row]:
 
 def _replay_command_rows(repeats: int) -> list[Row]:
     """`jawlab replay fuzzy-10N` as a whole command (a fresh Python: imports, the 4 s simulation,
-    writing its three files), beside a fresh Python that only imports the libraries it cannot do
-    without (numpy, pandas, pyarrow, rerun, scipy.spatial): wall seconds and the child's CPU seconds."""
+    writing its three files), beside a fresh Python that only imports, one after the other, the
+    libraries it cannot do without (numpy; pandas, pyarrow and rerun to write the table and the
+    recording: pyarrow imports pandas to convert any numpy array): wall seconds and the CPU
+    seconds of the command's processes (it writes from a child forked at the start, pipeline.forked)."""
     import resource
     import subprocess
     import sys
@@ -182,7 +192,7 @@ def _replay_command_rows(repeats: int) -> list[Row]:
 
     root = Path(__file__).resolve().parents[2]
     command = "import sys; from pipeline.cli import main; sys.exit(main(sys.argv[1:]))"
-    imports = "import numpy, pandas, pyarrow.parquet, rerun, scipy.spatial.transform"
+    imports = "import numpy, pandas, pyarrow.parquet, rerun"
 
     def timed(code: str, *args: str) -> tuple[float, float]:
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
