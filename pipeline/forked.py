@@ -1,16 +1,18 @@
-"""A writer that gets ready while the command computes: a forked child process imports the
-libraries the outputs need (pyarrow, Rerun: about half a second) on the second core while the
-parent runs the simulation, then writes what the parent hands it.
+"""A helper process for the second core: a forked child that makes one call for the command
+while the command works on. `jawlab replay`'s child imports what writing needs (pandas, pyarrow,
+Rerun: about half a second) while the parent simulates, then writes the table and the recording;
+`jawlab sweep`'s simulates every other batch of runs while the parent simulates the rest.
 
-`Writer(modules)` forks the child at once; `writer.run(function, *args)` hands it the call
-(pickled through a pipe) and waits for it, raising in the parent whatever it raised (an
-InputError keeps its one line). Where forking is not safe it does not fork and `run` calls the
-function in this process: no os.fork (Windows), not the main thread, or Rerun already loaded
-(its threads would be forked in the middle of their work: a test process, jawlab's API called
-twice). The child never outlives the parent (PR_SET_PDEATHSIG on Linux) and is killed when
-the parent leaves the block early (an error, Ctrl-C, SIGTERM), so nothing is written after
-the command gave up; it writes only where the function writes (a result set's staging folder,
-which only the parent commits).
+`Helper(modules)` forks the child at once (it imports `modules`); `helper.submit(function,
+*args)` hands it the call (pickled through a pipe) and `helper.result()` waits for it, returning
+its value or raising in the parent whatever it raised (an InputError keeps its one line);
+`run` is both. Where forking is not safe it does not fork and the call is made in this process
+at `result()`: no os.fork (Windows), not the main thread, or Rerun already loaded (its threads
+would be forked in the middle of their work: a test process, jawlab's API called twice). The
+child never outlives the parent (PR_SET_PDEATHSIG on Linux) and is killed when the parent
+leaves the block early (an error, Ctrl-C, SIGTERM), so nothing is written after the command
+gave up; it writes only where the function writes (a result set's staging folder, which only
+the parent commits).
 """
 
 from __future__ import annotations
@@ -67,8 +69,7 @@ def _child(modules: Sequence[str], calls: int, replies: int) -> None:
         if payload:  # empty: the parent gave up before handing anything over
             function, args = pickle.loads(payload)
             try:
-                function(*args)
-                reply = pickle.dumps((True, None))
+                reply = pickle.dumps((True, function(*args)), protocol=pickle.HIGHEST_PROTOCOL)
             except Exception as exc:  # handed to the parent, which raises it
                 try:
                     reply = pickle.dumps((False, exc))
@@ -82,13 +83,13 @@ def _child(modules: Sequence[str], calls: int, replies: int) -> None:
         os._exit(code)  # no atexit, no parent's buffers flushed twice, no `with` blocks of the parent's left
 
 
-class Writer:
-    """A forked child that imports `modules` now and runs one call later (module docstring)."""
+class Helper:
+    """A forked child that imports `modules` now and makes one call later (module docstring)."""
 
     def __init__(self, modules: Sequence[str], fork: bool | None = None):
         """fork: None to fork where it is safe (can_fork), False never, True whenever os.fork exists
         on the main thread (a caller that knows no Rerun thread is working, e.g. a test)."""
-        self.pid = None
+        self.pid = self._calls = self._replies = self._here = None
         forkable = hasattr(os, "fork") and threading.current_thread() is threading.main_thread()
         if not (can_fork() if fork is None else fork and forkable):
             return
@@ -105,10 +106,10 @@ class Writer:
         os.close(replies_w)
         self.pid, self._calls, self._replies = pid, calls_w, replies_r
 
-    def run(self, function, *args) -> None:
-        """function(*args) in the child (or here, when it did not fork); raises what it raised."""
+    def submit(self, function, *args) -> None:
+        """Hand function(*args) to the child (kept for `result` when there is none)."""
         if self.pid is None:
-            function(*args)
+            self._here = (function, args)
             return
         payload = pickle.dumps((function, args), protocol=pickle.HIGHEST_PROTOCOL)
         try:
@@ -117,14 +118,27 @@ class Writer:
             pass  # the child died: the missing reply says so
         os.close(self._calls)
         self._calls = None
+
+    def result(self):
+        """The submitted call's value; raises what it raised."""
+        if self.pid is None:
+            function, args = self._here
+            self._here = None
+            return function(*args)
         reply = _read_all(self._replies)
         _, status = os.waitpid(self.pid, 0)
         self.pid = None
         if not reply:
-            raise RuntimeError(f"the writer process ended without writing (wait status {status})")
-        ok, exc = pickle.loads(reply)
+            raise RuntimeError(f"the helper process ended without a reply (wait status {status})")
+        ok, value = pickle.loads(reply)
         if not ok:
-            raise exc
+            raise value
+        return value
+
+    def run(self, function, *args):
+        """function(*args) in the child (or here, when it did not fork): submit, then result."""
+        self.submit(function, *args)
+        return self.result()
 
     def close(self) -> None:
         """Stop the child if it is still there (the parent left early) and release the pipes."""
@@ -134,7 +148,7 @@ class Writer:
             with contextlib.suppress(ChildProcessError):
                 os.waitpid(self.pid, 0)
             self.pid = None
-        for fd in (getattr(self, "_calls", None), getattr(self, "_replies", None)):
+        for fd in (self._calls, self._replies):
             if fd is not None:
                 with contextlib.suppress(OSError):
                     os.close(fd)
@@ -142,10 +156,10 @@ class Writer:
 
 
 @contextlib.contextmanager
-def writer(modules: Sequence[str], fork: bool | None = None) -> Iterator[Writer]:
-    """`Writer(modules)` for the block, closed (the child stopped) however the block ends."""
-    w = Writer(modules, fork)
+def helper(modules: Sequence[str] = (), fork: bool | None = None) -> Iterator[Helper]:
+    """`Helper(modules)` for the block, closed (the child stopped) however the block ends."""
+    h = Helper(modules, fork)
     try:
-        yield w
+        yield h
     finally:
-        w.close()
+        h.close()

@@ -236,7 +236,7 @@ def metrics_markdown(metrics: dict) -> str:
 OUTPUTS = ("replay.parquet", "metrics.json", "replay.rrd")
 
 
-#: What writing replay.parquet and replay.rrd imports (pipeline.forked.Writer: pandas because pyarrow
+#: What writing replay.parquet and replay.rrd imports (pipeline.forked.Helper: pandas because pyarrow
 #: imports it to convert any numpy array).
 WRITER_MODULES = ("pandas", "pyarrow.parquet", "pipeline.rerun_log.robot")
 
@@ -297,7 +297,7 @@ def replay(scenario: str | Path, trajectory: str | Path | None = None, out: str 
     inputs = [scenario_.source, robot.source, settings.source] + ([trajectory] if trajectory else [])
     with ResultSet(dest, "replay", expected=OUTPUTS) as rs, \
             provenance.scope(settings=recorded, inputs=provenance.inputs(*inputs)), \
-            forked.writer(WRITER_MODULES) as writer:  # imports them on the other core while this one simulates
+            forked.helper(WRITER_MODULES) as writer:  # imports them on the other core while this one simulates
         result = simulate_or_refuse(robot, settings, [scenario_], references=reference)[0]
         metrics = metrics_json(result, scenario_, trajectory=trajectory is not None)
         table, units = replay_table(result)

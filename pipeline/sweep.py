@@ -108,31 +108,48 @@ class SweepResult:
     wall_seconds: float
 
 
-def simulate_points(robot, settings, scenarios: list, references: list) -> list[dict]:
+def simulate_points(robot, settings, scenarios: list, references: list, fork: bool | None = None) -> list[dict]:
     """The metrics of every scenario (its reference motion in `references`, one Reference object
     shared by the scenarios that move alike), simulated in batches of runs that need the same
-    sub-steps."""
+    sub-steps; every other batch in a forked helper process, on the second core (pipeline.forked).
+    The batches are the same either way, so are the figures. fork: pipeline.forked.Helper's."""
     from replay.kinematics import pose_to_matrix
     from replay.simulate import _batch, contact_substeps
 
-    from .replay_run import simulate_or_refuse
+    from . import forked
 
     dt = scenarios[0].time_step or settings.time_step
     first = references[0]
     p0, R0 = pose_to_matrix(first.pose[:1])
-    out: list[dict | None] = [None] * len(scenarios)
     groups: dict[int, list[int]] = {}
     for i, s in enumerate(scenarios):
         b = _batch([s], first.time[:1])
         n = int(contact_substeps(robot, settings, b, p0, R0, dt, [s.source])[0])
         groups.setdefault(n, []).append(i)
-    for members in groups.values():
-        for a in range(0, len(members), BATCH):
-            chunk = members[a:a + BATCH]
-            for i, r in zip(chunk, simulate_or_refuse(robot, settings, [scenarios[i] for i in chunk],
-                                                      references=[references[i] for i in chunk])):
-                out[i] = r.metrics
+    chunks = [members[a:a + BATCH] for members in groups.values() for a in range(0, len(members), BATCH)]
+    out: list[dict | None] = [None] * len(scenarios)
+    with forked.helper(fork=fork) as helper:
+        theirs = chunks[1::2]
+        if theirs:
+            helper.submit(simulate_batches, robot, settings, scenarios, references, theirs)
+        done = simulate_batches(robot, settings, scenarios, references, chunks[::2])
+        if theirs:
+            done.update(helper.result())
+    for i, metrics in done.items():
+        out[i] = metrics
     return out
+
+
+def simulate_batches(robot, settings, scenarios: list, references: list, batches: list[list[int]]) -> dict[int, dict]:
+    """{scenario index: its metrics} of the batches (lists of indices into `scenarios`), each one closed loop."""
+    from .replay_run import simulate_or_refuse
+
+    done = {}
+    for chunk in batches:
+        for i, r in zip(chunk, simulate_or_refuse(robot, settings, [scenarios[i] for i in chunk],
+                                                  references=[references[i] for i in chunk])):
+            done[i] = r.metrics
+    return done
 
 
 def sweep(scenario: str | Path, grids: list[Grid], out: str | Path | None = None) -> SweepResult:

@@ -25,26 +25,32 @@ def _alive(pid: int) -> bool:
 
 
 def test_the_child_writes_what_it_is_handed(tmp_path):
-    with forked.writer(["json"], fork=True) as w:
+    with forked.helper(["json"], fork=True) as w:
         assert w.pid is not None and w.pid != os.getpid()
         w.run(write_text, tmp_path / "a.txt", "from the child\n")
     assert (tmp_path / "a.txt").read_text() == "from the child\n"
 
 
 def test_an_error_in_the_child_is_raised_in_the_parent(tmp_path):
-    with forked.writer(["json"], fork=True) as w, pytest.raises(InputError, match="a.txt: cannot write"):
+    with forked.helper(["json"], fork=True) as w, pytest.raises(InputError, match="a.txt: cannot write"):
         w.run(_refuse, tmp_path / "a.txt")
 
 
 def test_leaving_early_stops_the_child():
-    with pytest.raises(KeyboardInterrupt), forked.writer(["json"], fork=True) as w:
+    with pytest.raises(KeyboardInterrupt), forked.helper(["json"], fork=True) as w:
         pid = w.pid
         raise KeyboardInterrupt
     assert not _alive(pid)  # killed and reaped, not left waiting for a call that never comes
 
 
+def test_the_childs_value_comes_back():
+    with forked.helper(fork=True) as h:
+        h.submit(sorted, [3, 1, 2])
+        assert h.result() == [1, 2, 3]
+
+
 def test_no_fork_runs_here(tmp_path):
-    with forked.writer(["json"], fork=False) as w:
+    with forked.helper(["json"], fork=False) as w:
         assert w.pid is None
         w.run(write_text, tmp_path / "b.txt", "here\n")
     assert (tmp_path / "b.txt").read_text() == "here\n"

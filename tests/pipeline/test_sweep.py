@@ -41,3 +41,27 @@ def test_bad_grids_are_one_clear_error(text, words):
 def test_log_and_linear_grids():
     np.testing.assert_allclose(parse_grid("stiffness=100:1e6:5:log").values, [1e2, 1e3, 1e4, 1e5, 1e6])
     np.testing.assert_allclose(parse_grid("force=1:20:3").values, [1, 10.5, 20])
+
+
+def test_batches_in_the_helper_process_give_the_same_figures(monkeypatch):
+    """Every other batch is simulated in a forked helper (pipeline.forked): the figures are those of
+    the same batches simulated one after the other in this process."""
+    import dataclasses
+
+    from pipeline import sweep
+    from replay.control import load_control
+    from replay.robot import load_robot
+    from replay.scenario import load_scenario
+    from replay.simulate import motion_reference
+
+    base = load_scenario("fuzzy-10N")
+    base = dataclasses.replace(base, duration=0.6, final_window=0.1, transient=0.1)
+    robot, settings = load_robot(base.robot_file), load_control(base.control_file)
+    ref = motion_reference(robot, base, settings.time_step)
+    scenarios = [dataclasses.replace(base.with_surface(stiffness=k), control=c)
+                 for k in (400.0, 900.0, 2000.0) for c in ("fuzzy", "impedance")]
+    monkeypatch.setattr(sweep, "BATCH", 2)  # three batches: two here, one in the helper
+    forked_ = sweep.simulate_points(robot, settings, scenarios, [ref] * len(scenarios), fork=True)
+    here = sweep.simulate_points(robot, settings, scenarios, [ref] * len(scenarios), fork=False)
+    for a, b in zip(forked_, here):
+        assert {k: v for k, v in a.items() if k != "wall_seconds"} == {k: v for k, v in b.items() if k != "wall_seconds"}
