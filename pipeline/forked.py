@@ -7,12 +7,12 @@ Rerun: about half a second) while the parent simulates, then writes the table an
 *args)` hands it the call (pickled through a pipe) and `helper.result()` waits for it, returning
 its value or raising in the parent whatever it raised (an InputError keeps its one line);
 `run` is both. Where forking is not safe it does not fork and the call is made in this process
-at `result()`: no os.fork (Windows), not the main thread, or Rerun already loaded (its threads
-would be forked in the middle of their work: a test process, jawlab's API called twice). The
-child never outlives the parent (PR_SET_PDEATHSIG on Linux) and is killed when the parent
-leaves the block early (an error, Ctrl-C, SIGTERM), so nothing is written after the command
-gave up; it writes only where the function writes (a result set's staging folder, which only
-the parent commits).
+at `result()`: no os.fork (Windows), other Python threads running (a notebook), or Rerun already
+loaded (its threads would be forked in the middle of their work: a test process, jawlab's API
+called twice). The child never outlives the parent (PR_SET_PDEATHSIG on Linux) and is killed
+when the parent leaves the block early (an error, Ctrl-C, SIGTERM), so nothing is written
+after the command gave up; it writes only where the function writes (a result set's staging
+folder, which only the parent commits).
 """
 
 from __future__ import annotations
@@ -31,9 +31,10 @@ _PR_SET_PDEATHSIG = 1
 
 
 def can_fork() -> bool:
-    """Forking here is safe: POSIX, the main thread, Rerun's threads not started."""
+    """Forking here is safe: POSIX, the only Python thread (not a notebook's kernel, whose other
+    threads may hold locks the child would inherit held), Rerun's threads not started."""
     return (hasattr(os, "fork") and threading.current_thread() is threading.main_thread()
-            and "rerun" not in sys.modules and "rerun_bindings" not in sys.modules)
+            and threading.active_count() == 1 and "rerun" not in sys.modules and "rerun_bindings" not in sys.modules)
 
 
 def _die_with_parent() -> None:
