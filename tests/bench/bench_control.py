@@ -174,6 +174,21 @@ def bench(repeats: int) -> list[Row]:
                         (min(rates["ours"]), max(rates["ours"])),
                         "1000 runs in <= 60 s needs >= 16.7 runs/s" if clock == "wall"
                         else f"load average {os.getloadavg()[0]:.1f} at the end"))
+    # The sweep as the command runs it (pipeline.sweep.simulate_points): 500 runs in its batches of 250,
+    # the second batch in the forked helper, beside the same batches one after the other in one process.
+    from pipeline.sweep import simulate_points
+    from replay.simulate import motion_reference
+
+    big = [dataclasses.replace(scenario, force_ref=f, control=c).with_surface(stiffness=k)
+           for f in np.linspace(1.0, 20.0, 10) for k in np.geomspace(300.0, 3000.0, 25) for c in ("fuzzy", "impedance")]
+    refs = [motion_reference(robot, scenario, settings.time_step)] * len(big)
+    wall_cmd, _ = _interleaved(lambda: simulate_points(robot, settings, big, refs, fork=True), len(big),
+                               lambda: simulate_points(robot, settings, big, refs, fork=False), len(big),
+                               max(1, repeats // 3))
+    rows.append(Row("sweep as `jawlab sweep` runs it: 500 runs of 4 s, batches of 250, one in a forked helper",
+                    statistics.median(wall_cmd["ours"]), "runs/s", statistics.median(wall_cmd["peer"]),
+                    "the same batches in one process", True, (min(wall_cmd["ours"]), max(wall_cmd["ours"])),
+                    f"1000 runs in <= 60 s needs >= 16.7 runs/s; load average {os.getloadavg()[0]:.1f} at the end"))
     rows.extend(_replay_command_rows(repeats))
     return rows
 
