@@ -112,6 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the contact surface: a workspace table's z limit, or a height in mm about home "
                         "(default: the scenario's, else the workspace.csv beside the trajectory)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: out/replay/<scenario>)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace files in --out that jawlab did not write (nothing else there is removed)")
 
     p = sub.add_parser("sweep", help="one scenario over a grid of surfaces, forces and motions, fuzzy beside pure impedance")
     p.add_argument("scenario", help="scenario TOML, or a shipped scenario's name")
@@ -119,6 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a grid axis (repeatable): stiffness (N/m), surface_z (mm), force (N), sine_frequency (Hz), "
                         "sine_amplitude (mm)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: out/sweep/<scenario>)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace files in --out that jawlab did not write (nothing else there is removed)")
 
     p = sub.add_parser("demo", help="run the whole chain on the sample in data/")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default: out/demo)")

@@ -280,13 +280,14 @@ def simulate_or_refuse(robot, settings, scenarios: list, **options) -> list[RunR
 
 
 def replay(scenario: str | Path, trajectory: str | Path | None = None, out: str | Path | None = None,
-           surface: str | Path | float | None = None) -> ReplayResult:
+           surface: str | Path | float | None = None, overwrite: bool = False) -> ReplayResult:
     """Run a scenario (a file, or a shipped scenario's name) on the simulated robot and write
     replay.parquet, metrics.json and replay.rrd into `out` (default out/replay/<scenario>) as one set.
 
     trajectory: a jaw pose table to replay instead of the scenario's own motion; surface: the contact
-    surface (surface_option), over the scenario's. Every input and the output folder are checked
-    before the simulation starts; InputError names what is wrong."""
+    surface (surface_option), over the scenario's; overwrite: replace files in `out` that jawlab did not
+    write there. Every input and the output folder are checked before the simulation starts;
+    InputError names what is wrong."""
     trajectory = Path(trajectory) if trajectory is not None else None
     scenario_, robot, settings, reference = prepare(scenario, trajectory, surface)
     dest = Path(out) if out is not None else Path("out") / "replay" / scenario_.name
@@ -295,7 +296,7 @@ def replay(scenario: str | Path, trajectory: str | Path | None = None, out: str 
                 "robot": read_toml(robot.source, "robot TOML file"),
                 "control": read_toml(settings.source, "controller TOML file")}
     inputs = [scenario_.source, robot.source, settings.source] + ([trajectory] if trajectory else [])
-    with ResultSet(dest, "replay", expected=OUTPUTS) as rs, \
+    with ResultSet(dest, "replay", overwrite=overwrite, expected=OUTPUTS) as rs, \
             provenance.scope(settings=recorded, inputs=provenance.inputs(*inputs)), \
             forked.helper(WRITER_MODULES) as writer:  # imports them on the other core while this one simulates
         result = simulate_or_refuse(robot, settings, [scenario_], references=reference)[0]
@@ -320,7 +321,7 @@ def run(args) -> int:
     from .rerun_log.recording import open_hint
 
     result = replay(args.scenario, getattr(args, "trajectory", None), getattr(args, "out", None),
-                    getattr(args, "surface", None))
+                    getattr(args, "surface", None), overwrite=getattr(args, "overwrite", False))
     print(result.report)
     import sys
 

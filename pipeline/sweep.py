@@ -152,9 +152,11 @@ def simulate_batches(robot, settings, scenarios: list, references: list, batches
     return done
 
 
-def sweep(scenario: str | Path, grids: list[Grid], out: str | Path | None = None) -> SweepResult:
+def sweep(scenario: str | Path, grids: list[Grid], out: str | Path | None = None,
+          overwrite: bool = False) -> SweepResult:
     """Run `scenario` over the product of `grids`, fuzzy and pure impedance, and write the set
-    (module docstring). Every point is built and checked before anything runs."""
+    (module docstring; overwrite: replace files in `out` that jawlab did not write there). Every
+    point is built and checked before anything runs."""
     import itertools
     import time
 
@@ -189,7 +191,7 @@ def sweep(scenario: str | Path, grids: list[Grid], out: str | Path | None = None
             scenarios.append(dataclasses.replace(s, control=control))
             rows.append((point, control))
             references.append(motions[s.reference, s.duration])
-    with ResultSet(dest, "sweep", expected=names) as rs:
+    with ResultSet(dest, "sweep", overwrite=overwrite, expected=names) as rs:
         t0 = time.perf_counter()
         metrics = simulate_points(robot, settings, scenarios, references)
         wall = time.perf_counter() - t0
@@ -277,7 +279,7 @@ def _edges(values: np.ndarray) -> np.ndarray:
 
 def run(args) -> int:
     grids = [parse_grid(g) for g in args.grid or []]
-    result = sweep(args.scenario, grids, args.out)
+    result = sweep(args.scenario, grids, args.out, overwrite=getattr(args, "overwrite", False))
     print(f"sweep of {args.scenario}: {result.runs} runs ({len(result.table['control']) // len(CONTROLS)} points x "
           f"fuzzy and pure impedance) simulated in {result.wall_seconds:.3g} s "
           f"({result.runs / max(result.wall_seconds, 1e-9):.3g} runs/s)")

@@ -211,3 +211,16 @@ def test_a_run_that_misses_its_reference_says_so_on_stderr_and_in_the_metrics(tm
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["reached"] is False and "pure impedance" in metrics["not_reached_reason"]
     assert "reached: false" in err and "pure impedance" in err
+
+
+def test_a_users_file_in_out_is_kept_unless_overwrite(tmp_path, capsys):
+    """The refusal names --overwrite, and `jawlab replay` takes it (it said so before it had it)."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.json").write_text("mine\n")
+    assert run_cli("fuzzy-10N", "--out", out) == 2
+    err = capsys.readouterr().err
+    assert "metrics.json" in err and "--overwrite" in err, err
+    assert (out / "metrics.json").read_text() == "mine\n"
+    assert run_cli("fuzzy-10N", "--out", out, "--overwrite") == 0
+    assert json.loads((out / "metrics.json").read_text())["scenario"] == "fuzzy-10N"
