@@ -249,11 +249,11 @@ def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfi
                      in zip(detectors, images, plan.points, plan.radius, plan.marker_px)]
         else:
             blobs = window_blobs(images, plan.points, plan.radius, plan.marker_px, detect)
-            if blobs.mixed:
-                found = window_detections(images, plan.points, plan.radius, plan.marker_px, blobs, detect)
-            else:
+            if blobs.single:
                 found = None
                 tracker.update_windows(blobs.centres, blobs.rows)
+            else:
+                found = window_detections(images, plan.points, plan.radius, plan.marker_px, blobs, detect)
         if found is not None:
             tracker.update([d.centres for d in found], [d.rows for d in found])
         count += 1

@@ -1,13 +1,15 @@
 """capture.windows' measurement of the windows of one image, compiled (capture.jit).
 
-For a window whose candidate pixels (above its brightest side's mean plus half
-`min_contrast`) are one 8-connected piece off the window's edge, the blob the per-window
-method (capture.detect.window_rows, the reference the tests hold this to) finds there:
-the seed (the window's brightest pixel, first in raster order), the two passes of
-capture.detect.measure_blob (ring quartiles, threshold, the 8-connected blob about the
-seed, its moments) and the same acceptance tests. Anything the reference would look at
-further (a second blob in the piece, a blob refused once cut out, which it measures again
-at `split_fraction`) is left MIXED, for the per-window method. Sums of the weights are integers, exact in any order.
+The per-window method (capture.detect.window_rows, the reference the tests hold this to)
+step by step: the window's candidate level (its brightest side's mean plus half
+`min_contrast`), its candidate pixels' 8-connected pieces, those touching the window's
+edge left out, and in each other piece the blobs of capture.detect.piece_blobs (seeds:
+the piece's brightest pixel left, first in raster order; capture.detect.measure_blob's two
+passes, ring quartiles, threshold, the 8-connected blob about the seed, its moments, the
+acceptance tests, and the same again at `split_fraction` for a blob refused once cut out),
+kept where the centre lies within the window's radius of its point. Only a window larger
+than the image (or holding more than MAX_ROWS blobs) is left to the reference. Sums of
+the weights are integers, exact in any order.
 """
 
 from __future__ import annotations
@@ -18,76 +20,108 @@ import numpy as np
 
 from .jit import njit
 
-#: Status of a window: nothing accepted in it, one blob measured, or anything else.
-NONE, BLOB, MIXED = 0, 1, 2
-#: Fields of a row: capture.detect.FIELDS.
+#: A window's count when the per-window method must measure it (capture.windows).
+MIXED = -1
+#: Blobs of one window the kernel keeps at most (more: MIXED).
+MAX_ROWS = 8
+#: Fields of a row: capture.detect.FIELDS (the order _cut writes them in).
 N_FIELDS = 9
-#: capture.detect.RING_WIDTH.
-RING_WIDTH = 1.5
 
 
 @njit
-def _ring_quartiles(image, sx, sy, rho, buffer):  # pragma: no cover - compiled
-    """capture.detect.ring_quartiles: (ok, upper quartile, lower quartile)."""
+def _below(limit, dy2):  # pragma: no cover - compiled
+    """The largest dx >= 0 with dx^2 + dy2 < limit, -1 if none (the exact integer test)."""
+    if dy2 >= limit:
+        return -1
+    dx = int(math.sqrt(limit - dy2))
+    while dx >= 0 and dx * dx + dy2 >= limit:
+        dx -= 1
+    while (dx + 1) * (dx + 1) + dy2 < limit:
+        dx += 1
+    return dx
+
+
+@njit
+def _ring_quartiles(image, sx, sy, rho, ring_width, histogram):  # pragma: no cover - compiled
+    """capture.detect.ring_quartiles: (ok, upper quartile, lower quartile). The ring's pixels
+    row by row (each row's run between the two circles), their levels counted in `histogram`
+    (256,) (quartiles by nearest rank, as from the sorted levels)."""
     height, width = image.shape
-    reach = int(math.ceil(rho + RING_WIDTH))
+    reach = int(math.ceil(rho + ring_width))
     lo2 = rho * rho
-    hi2 = (rho + RING_WIDTH) * (rho + RING_WIDTH)
+    hi2 = (rho + ring_width) * (rho + ring_width)
+    for v in range(256):
+        histogram[v] = 0
     n = 0
     for dy in range(-reach, reach + 1):
         y = sy + dy
         if y < 0 or y >= height:
             continue
-        for dx in range(-reach, reach + 1):
+        dy2 = dy * dy
+        outer = _below(hi2, dy2)
+        inner = _below(lo2, dy2) + 1        # the smallest dx >= 0 with dx^2 + dy^2 >= rho^2
+        for dx in range(inner, outer + 1):
             x = sx + dx
-            r2 = dx * dx + dy * dy
-            if x < 0 or x >= width or r2 < lo2 or r2 >= hi2:
-                continue
-            buffer[n] = image[y, x]
-            n += 1
+            if x < width:
+                histogram[image[y, x]] += 1
+                n += 1
+            x = sx - dx
+            if dx > 0 and x >= 0:
+                histogram[image[y, x]] += 1
+                n += 1
     if n < 8:
         return False, 0.0, 0.0
-    values = np.sort(buffer[:n])
-    return True, float(values[(3 * (n - 1)) // 4]), float(values[(n - 1) // 4])
+    low_rank, high_rank = (n - 1) // 4, (3 * (n - 1)) // 4
+    low = -1
+    seen = 0
+    for v in range(256):
+        seen += histogram[v]
+        if low < 0 and seen > low_rank:
+            low = v
+        if seen > high_rank:
+            return True, float(v), float(low)
+    return True, 255.0, float(low)
 
 
 @njit
-def _cut(image, sx, sy, rho, params, final, ring, labels, stack, out):  # pragma: no cover - compiled
-    """One pass of capture.detect._cut about (sx, sy). Marks the blob's pixels in `labels`
-    (a square of side 2 ceil(rho) + 1 about the seed, 1 = blob) and writes out[:N_FIELDS] (the
-    row), out[9] T, out[10], out[11] the centroid. Returns 0 no blob cut out, 1 cut out but
-    refused, 2 accepted (final pass) or centroid found (first pass)."""
-    min_contrast, edge_fraction = params[0], params[1]
+def _cut(image, sx, sy, rho, params, fraction, final, work, labels, stack, out, marks, n_marks
+         ):  # pragma: no cover - compiled
+    """One pass of capture.detect._cut about (sx, sy), threshold at `fraction` of the contrast.
+    Appends the blob's pixels (x, y) to `marks` after the first `n_marks` and writes
+    out[:N_FIELDS] (the row), out[9] T, out[10], out[11] the centroid. Returns (0 no blob cut
+    out, 1 cut out but refused, 2 accepted (final pass) or centroid found (first pass); the
+    number of marks). labels: (side^2,) int64 for a square of side 2 ceil(rho) + 1 about the
+    seed, a pixel of this pass's blob where it holds this pass's stamp (work[256] counts the
+    passes); stack (side^2, 2)."""
+    min_contrast = params[0]
     min_area, max_area, max_elongation = params[2], params[3], params[4]
     height, width = image.shape
-    ok, bg, low = _ring_quartiles(image, sx, sy, rho, ring)
+    ok, bg, low = _ring_quartiles(image, sx, sy, rho, params[9], work)
     if not ok:
         out[9] = 0
-        return 0
+        return 0, n_marks
     reach = int(math.ceil(rho))
     side = 2 * reach + 1
     rho2 = rho * rho
     peak = np.int64(image[sy, sx])
     if final:
-        for dy in range(-reach, reach + 1):
+        for dy in range(max(-reach, -sy), min(reach, height - 1 - sy) + 1):
             y = sy + dy
-            if y < 0 or y >= height:
-                continue
-            for dx in range(-reach, reach + 1):
-                x = sx + dx
-                if 0 <= x < width and dx * dx + dy * dy < rho2 and image[y, x] > peak:
+            half = _below(rho2, dy * dy)
+            for x in range(max(sx - half, 0), min(sx + half, width - 1) + 1):
+                if image[y, x] > peak:
                     peak = np.int64(image[y, x])
     contrast = float(peak) - bg
-    level = int(math.floor(bg + edge_fraction * contrast))
+    level = int(math.floor(bg + fraction * contrast))
     out[9] = level
     if contrast < min_contrast or np.int64(image[sy, sx]) <= level:
-        return 0
-    for i in range(side * side):
-        labels[i] = 0
+        return 0, n_marks
+    work[256] += 1
+    stamp = work[256]
     # 8-connected flood fill from the seed over pixels above T inside the disc
-    top = 0
-    stack[0] = reach * side + reach
-    labels[reach * side + reach] = 1
+    stack[0, 0] = 0
+    stack[0, 1] = 0
+    labels[reach * side + reach] = stamp
     top = 1
     area = 0
     m00 = 0
@@ -104,9 +138,11 @@ def _cut(image, sx, sy, rho, params, final, ring, labels, stack, out):  # pragma
     edge2 = (rho - 1) * (rho - 1)
     while top > 0:
         top -= 1
-        k = stack[top]
-        dy = k // side - reach
-        dx = k % side - reach
+        dx = stack[top, 0]
+        dy = stack[top, 1]
+        marks[n_marks, 0] = sx + dx
+        marks[n_marks, 1] = sy + dy
+        n_marks += 1
         w = np.int64(image[sy + dy, sx + dx]) - level
         area += 1
         m00 += w
@@ -130,10 +166,11 @@ def _cut(image, sx, sy, rho, params, final, ring, labels, stack, out):  # pragma
                 if x < 0 or x >= width or nx < -reach or nx > reach:
                     continue
                 j = (ny + reach) * side + nx + reach
-                if labels[j] != 0 or nx * nx + ny * ny >= rho2 or np.int64(image[y, x]) <= level:
+                if labels[j] == stamp or nx * nx + ny * ny >= rho2 or np.int64(image[y, x]) <= level:
                     continue
-                labels[j] = 1
-                stack[top] = j
+                labels[j] = stamp
+                stack[top, 0] = nx
+                stack[top, 1] = ny
                 top += 1
     total = float(m00)
     cx = s10 / total
@@ -153,9 +190,9 @@ def _cut(image, sx, sy, rho, params, final, ring, labels, stack, out):  # pragma
     out[10] = cx + sx
     out[11] = cy + sy
     if not final:
-        return 2
+        return 2, n_marks
     if spill or area < min_area or area > max_area or not elongation <= max_elongation:
-        return 1
+        return 1, n_marks
     out[0] = cx + sx
     out[1] = cy + sy
     out[2] = area
@@ -165,28 +202,47 @@ def _cut(image, sx, sy, rho, params, final, ring, labels, stack, out):  # pragma
     out[6] = low
     out[7] = elongation
     out[8] = skew
-    return 2
+    return 2, n_marks
 
 
 @njit
-def _mark(labels, reach, cx, cy, x0, y0, size, taken):  # pragma: no cover - compiled
-    """Copy a pass's blob (labels about (cx, cy), half-side reach) into the window's `taken`."""
-    side = 2 * reach + 1
-    for i in range(side):
-        for j in range(side):
-            if labels[i * side + j] != 0:
-                y = cy + i - reach - y0
-                x = cx + j - reach - x0
-                if 0 <= y < size and 0 <= x < size:
-                    taken[y * size + x] = 1
+def _two_passes(image, sx, sy, marker_px, params, fraction, work, labels, stack, out, marks
+                ):  # pragma: no cover - compiled
+    """capture.detect._two_passes: (row accepted (in out[:N_FIELDS]), the first pass's T, whether
+    pixels were cut out, how many (in marks))."""
+    rho = params[6] * marker_px + params[7]
+    height, width = image.shape
+    got, n = _cut(image, sx, sy, rho + marker_px, params, fraction, False, work, labels, stack, out, marks, 0)
+    if got == 0:
+        return False, int(out[9]), False, 0
+    level = int(out[9])
+    cx = int(np.rint(out[10]))
+    cy = int(np.rint(out[11]))
+    if not (0 <= cx < width and 0 <= cy < height):
+        return False, level, True, n
+    got, n = _cut(image, cx, cy, rho, params, fraction, True, work, labels, stack, out, marks, n)
+    return got == 2, level, True, n
 
 
 @njit
-def measure_windows(image, points, radius, marker_px, params, status, rows):  # pragma: no cover - compiled
+def _measure_blob(image, sx, sy, marker_px, params, work, labels, stack, out, marks):  # pragma: no cover - compiled
+    """capture.detect.measure_blob: (row accepted (in out[:N_FIELDS]), T, pixels cut out, how many)."""
+    got, level, cut_out, n = _two_passes(image, sx, sy, marker_px, params, params[1], work, labels, stack, out, marks)
+    if not got and cut_out:
+        got, _, cut_out, n = _two_passes(image, sx, sy, marker_px, params, params[8], work, labels, stack, out,
+                                         marks)
+    return got, level, cut_out, n
+
+
+@njit
+def measure_windows(image, points, radius, marker_px, params, count, rows):  # pragma: no cover - compiled
     """Measure the windows about `points` (K, 2) px with `radius` (K,) px, the marker's image
-    radius `marker_px` (K,) px, in `image` (H, W) uint8; writes status (K,) int8 and rows
-    (K, N_FIELDS) (NaN where no blob). params: min_contrast, edge_fraction, min_area_px,
-    max_area_px, max_elongation, min_threshold, ring_factor, ring_gap_px."""
+    radius `marker_px` (K,) px, in `image` (H, W) uint8; writes count (K,) int8 (the blobs
+    found, or MIXED) and rows (K, MAX_ROWS, N_FIELDS) (NaN past the count). params:
+    min_contrast, edge_fraction, min_area_px, max_area_px, max_elongation, min_threshold,
+    ring_factor, ring_gap_px, split_fraction, capture.detect's RING_WIDTH and
+    MAX_BLOBS_PER_PIECE (given, not imported: a kernel's disk cache does not see another
+    module's constants change)."""
     min_contrast, min_threshold = params[0], params[5]
     ring_factor, ring_gap = params[6], params[7]
     height, width = image.shape
@@ -197,24 +253,35 @@ def measure_windows(image, points, radius, marker_px, params, status, rows):  # 
         if not math.isnan(points[k, 0] + points[k, 1] + radius[k] + marker_px[k]):
             largest = max(largest, 2 * int(math.ceil(radius[k])) + 1)
             widest = max(widest, ring_factor * marker_px[k] + ring_gap + marker_px[k])
-    reach_max = int(math.ceil(widest)) + 2
+    reach_max = int(math.ceil(widest + params[9])) + 1
     side_max = 2 * reach_max + 1
-    labels = np.zeros(side_max * side_max, np.int8)
-    stack = np.zeros(side_max * side_max, np.int64)
-    ring = np.zeros(side_max * side_max, np.uint8)
-    taken = np.zeros(largest * largest, np.int8)
+    labels = np.zeros(side_max * side_max, np.int64)
+    stack = np.zeros((side_max * side_max, 2), np.int64)
+    work = np.zeros(257, np.int64)                      # a ring's histogram, and the passes so far
+    marks = np.zeros((2 * side_max * side_max, 2), np.int64)
+    piece = np.zeros(largest * largest, np.int64)       # each window pixel's piece (below `base`: none yet)
+    taken = np.zeros(largest * largest, np.int64)       # stamp of the piece whose blobs took the pixel
+    stack_x = np.zeros(largest * largest, np.int64)
+    stack_y = np.zeros(largest * largest, np.int64)
+    order_x = np.zeros(largest * largest, np.int64)     # the pieces' pixels, piece after piece
+    order_y = np.zeros(largest * largest, np.int64)
+    start = np.zeros(largest * largest + 1, np.int64)   # piece p's pixels: order[start[p]:start[p + 1]]
+    inner = np.zeros(largest * largest, np.bool_)       # the piece does not touch the window's edge
     out = np.zeros(12)
+    stamp = 0
+    base = 1
     for k in range(n):
-        status[k] = NONE
-        for j in range(N_FIELDS):
-            rows[k, j] = np.nan
+        count[k] = 0
+        for s in range(MAX_ROWS):
+            for j in range(N_FIELDS):
+                rows[k, s, j] = np.nan
         px, py, r, m = points[k, 0], points[k, 1], radius[k], marker_px[k]
         if math.isnan(px + py + r + m):
             continue
         half = int(math.ceil(r))
         size = 2 * half + 1
         if width - size < 0 or height - size < 0:
-            status[k] = MIXED    # an image smaller than the window: the per-window method
+            count[k] = MIXED    # an image smaller than the window: the per-window method
             continue
         x0 = min(max(int(np.rint(px)) - half, 0), width - size)
         y0 = min(max(int(np.rint(py)) - half, 0), height - size)
@@ -230,86 +297,77 @@ def measure_windows(image, points, radius, marker_px, params, status, rows):  # 
             right += image[y0 + i, x0 + size - 1]
         bg = max(max(top, bottom), max(left, right)) / size
         level = max(math.floor(bg + min_contrast / 2), min_threshold)
-        # candidate pixels: one 8-connected piece off the window's edge (row by row), and the seed
-        peak = -1
-        seed_x = -1
-        seed_y = -1
-        lit_rows = 0
-        runs = 0
-        connected = True
-        on_edge = False
-        prev_first = -2
-        prev_last = -2
-        was_lit = False
-        for y in range(size):
-            first = -1
-            last = -1
-            pieces = 0
-            for x in range(size):
-                v = np.int64(image[y0 + y, x0 + x])
-                if v > peak:
-                    peak = v
-                    seed_x = x
-                    seed_y = y
-                if v > level:
-                    if last != x - 1:
-                        pieces += 1
-                    if first < 0:
-                        first = x
-                    last = x
-            if pieces > 0:
-                lit_rows += 1
-                if not was_lit:
-                    runs += 1
-                if pieces > 1:
-                    connected = False
-                if prev_first >= 0 and (first > prev_last + 1 or prev_first > last + 1):
-                    connected = False
-                if y == 0 or y == size - 1 or first == 0 or last == size - 1:
-                    on_edge = True
-                prev_first = first
-                prev_last = last
-                was_lit = True
-            else:
-                prev_first = -2
-                prev_last = -2
-                was_lit = False
-        if lit_rows == 0:
-            continue                   # nothing above the candidate level
-        status[k] = MIXED
-        if not connected or runs != 1 or on_edge:
-            continue
-        sx = x0 + seed_x
-        sy = y0 + seed_y
-        rho = ring_factor * m + ring_gap
-        for i in range(size * size):
-            taken[i] = 0
-        # the first pass, about the seed, with a ring wider by the marker's radius
-        got = _cut(image, sx, sy, rho + m, params, False, ring, labels, stack, out)
-        first_level = out[9]
-        if got == 0:
-            status[k] = NONE           # the brightest pixel does not stand out: no marker in the piece
-            continue
-        _mark(labels, int(math.ceil(rho + m)), sx, sy, x0, y0, size, taken)
-        cx = int(np.rint(out[10]))
-        cy = int(np.rint(out[11]))
-        if not (0 <= cx < width and 0 <= cy < height):
-            continue
-        if _cut(image, cx, cy, rho, params, True, ring, labels, stack, out) != 2:
-            continue                   # refused: the reference measures it again (split_fraction)
-        _mark(labels, int(math.ceil(rho)), cx, cy, x0, y0, size, taken)
-        # the reference seeds again at any pixel of the piece above the first T not cut out yet
-        others = False
+        # the candidate pixels' 8-connected pieces (which pixel of a piece comes first does not
+        # matter: seeds are chosen by value, ties by raster order)
+        base += size * size + 1
+        n_pieces = 0
+        filled = 0
         for y in range(size):
             for x in range(size):
-                if ((x != seed_x or y != seed_y) and taken[y * size + x] == 0
-                        and np.int64(image[y0 + y, x0 + x]) > level
-                        and np.int64(image[y0 + y, x0 + x]) > first_level):
-                    others = True
-        if others:
-            continue
-        status[k] = NONE
-        if (out[0] - px) ** 2 + (out[1] - py) ** 2 <= r * r:
-            status[k] = BLOB
-            for j in range(N_FIELDS):
-                rows[k, j] = out[j]
+                if np.int64(image[y0 + y, x0 + x]) <= level or piece[y * size + x] >= base:
+                    continue
+                start[n_pieces] = filled
+                edge = False
+                piece[y * size + x] = base + n_pieces
+                stack_x[0] = x
+                stack_y[0] = y
+                depth = 1
+                while depth > 0:
+                    depth -= 1
+                    cx = stack_x[depth]
+                    cy = stack_y[depth]
+                    order_x[filled] = cx
+                    order_y[filled] = cy
+                    filled += 1
+                    if cy == 0 or cy == size - 1 or cx == 0 or cx == size - 1:
+                        edge = True
+                    for ny in range(max(cy - 1, 0), min(cy + 2, size)):
+                        for nx in range(max(cx - 1, 0), min(cx + 2, size)):
+                            q = ny * size + nx
+                            if piece[q] < base and np.int64(image[y0 + ny, x0 + nx]) > level:
+                                piece[q] = base + n_pieces
+                                stack_x[depth] = nx
+                                stack_y[depth] = ny
+                                depth += 1
+                inner[n_pieces] = not edge
+                n_pieces += 1
+        start[n_pieces] = filled
+        found = 0
+        for p in range(n_pieces):
+            if not inner[p]:
+                continue            # the window that holds it whole finds it
+            stamp += 1
+            floor = -1
+            first = True
+            for _ in range(int(params[10])):
+                best = -1
+                best_value = -1
+                for t in range(start[p], start[p + 1]):
+                    i = order_y[t] * size + order_x[t]
+                    v = np.int64(image[y0 + order_y[t], x0 + order_x[t]])
+                    if taken[i] != stamp and v > floor and (v > best_value or (v == best_value and i < best)):
+                        best = i
+                        best_value = v
+                if best < 0:
+                    break
+                sy = y0 + best // size
+                sx = x0 + best % size
+                got, blob_level, cut_out, n_marks = _measure_blob(image, sx, sy, m, params, work, labels, stack,
+                                                                  out, marks)
+                if first:
+                    if not cut_out:
+                        break       # the piece's brightest pixel does not stand out from its surround
+                    floor = blob_level
+                    first = False
+                if got and (out[0] - px) ** 2 + (out[1] - py) ** 2 <= r * r:
+                    if found < MAX_ROWS:
+                        for j in range(N_FIELDS):
+                            rows[k, found, j] = out[j]
+                    found += 1
+                taken[best] = stamp
+                for t in range(n_marks):
+                    x = marks[t, 0] - x0
+                    y = marks[t, 1] - y0
+                    if 0 <= x < size and 0 <= y < size:
+                        taken[y * size + x] = stamp
+        count[k] = found if found <= MAX_ROWS else MIXED

@@ -8,11 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
+from capture.detect import FIELDS
 from capture.fast_step import FastStepSetup, search_windows
 from capture.jit import AVAILABLE
 from capture.markerset import load_marker_set
 from capture.reconstruct import track_videos
-from capture.windows import BLOB, MIXED, NONE, window_blobs
+from capture.windows import BLOB, BLOBS, MIXED, NONE, window_blobs
 from tests.capture.synthetic import draw_discs, make_rig
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba is not installed: only the numpy paths run")
@@ -59,19 +60,29 @@ def test_window_blobs_as_the_per_window_method(config):
     radius[1, 3] = np.nan
     radius[2, 4] = 400.0          # larger than the image: the per-window method
     blobs = window_blobs(images, points, radius, marker_px, config.detect)
-    assert {NONE, BLOB, MIXED} <= set(blobs.status.ravel().tolist())
+    assert {NONE, BLOB, BLOBS, MIXED} <= set(blobs.status.ravel().tolist())
+    many = 0
     for c, image in enumerate(images):
         for k in range(points.shape[1]):
             if not np.isfinite(points[c, k]).all() or not np.isfinite(radius[c, k]):
                 assert blobs.status[c, k] == NONE
                 continue
+            if blobs.status[c, k] == MIXED:
+                # only a window larger than the image is left to the reference
+                assert 2 * np.ceil(radius[c, k]) + 1 > 720, (c, k)
+                continue
+            # every blob of the window (several in one piece, pieces beside noise or a piece cut
+            # by the window's edge, blobs refused once cut out and measured again at
+            # split_fraction), measured as the reference measures it
             ref = window_rows(image, config.detect, *points[c, k], radius[c, k], marker_px[c, k])
-            if blobs.status[c, k] == BLOB:
-                # one blob, measured as the reference measures it
-                assert len(ref) == 1, (c, k)
-                np.testing.assert_allclose(blobs.rows[c, k], ref[0], rtol=0, atol=1e-9)
-            elif blobs.status[c, k] == NONE:
-                assert ref == [], (c, k)
+            n = blobs.count[c, k]
+            assert n == len(ref), (c, k)
+            got = blobs.all_rows[c, k, :n]
+            np.testing.assert_allclose(got[np.lexsort(got.T[::-1])], np.array(sorted(ref)).reshape(n, len(FIELDS)),
+                                       rtol=0, atol=1e-9)
+            assert np.isnan(blobs.all_rows[c, k, n:]).all()
+            many += n >= 2
+    assert many >= 20
 
 
 def test_search_windows_project_as_the_camera_model(config):

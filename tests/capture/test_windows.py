@@ -11,7 +11,7 @@ import pytest
 from capture.detect import MarkerDetector
 from capture.jit import AVAILABLE
 from capture.track import MarkerTracker
-from capture.windows import BLOB, MIXED, NONE, window_blobs, window_detections
+from capture.windows import BLOB, BLOBS, NONE, window_blobs, window_detections
 from tests.capture.synthetic import chewing_motion, draw_discs, make_rig, observe
 
 
@@ -42,10 +42,10 @@ def test_blobs_at_their_centres_and_as_the_per_window_method(config):
         np.testing.assert_allclose(np.sort(ref.areas), np.sort(blobs.rows[c, ok, 2]))
 
 
-def test_windows_holding_anything_else_go_to_the_per_window_method(config):
+def test_windows_holding_anything_else_as_the_per_window_method(config):
     # in one image: a lone marker, two touching markers, a marker cut by its window's edge
     # (its window is off to the side), a bright streak (a glint), an empty window, and a
-    # faint spot (too little brighter than its surround)
+    # faint spot (too little brighter than its surround): the kernel measures them all
     centres = np.array([[200.3, 200.6], [500.2, 300.4], [512.1, 300.9], [800.4, 400.2]])
     image = draw_discs((720, 1280), centres, 5.0, seed=3)
     cv2.line(image, (1000, 500), (1040, 512), 235, 3, cv2.LINE_AA)
@@ -55,7 +55,7 @@ def test_windows_holding_anything_else_go_to_the_per_window_method(config):
     radius = np.full((1, 6), 32.0)
     sizes = np.full((1, 6), 5.0)
     blobs = window_blobs([image], points, radius, sizes, config.detect)
-    assert blobs.status[0].tolist() == [BLOB, MIXED, MIXED, MIXED, NONE, NONE]
+    assert blobs.status[0].tolist() == [BLOB, BLOBS, NONE, NONE, NONE, NONE]
     np.testing.assert_allclose(blobs.centres[0, 0], centres[0], atol=0.1)
     # what is found in them all: the per-window method's detections
     got = window_detections([image], points, radius, sizes, blobs, config.detect)[0]
