@@ -353,6 +353,23 @@ class MarkerDetector:
 
     def __call__(self, image: np.ndarray, region: tuple[int, int, int, int] | None = None) -> Detections:
         """Blobs of `image` within `region` (x0, y0, x1, y1) (default all of it)."""
+        sub, binary, (x0, y0) = self.candidates(image, region)
+        cfg = self.config
+        rows = []
+        for xs, ys, (bx, by, bw, bh) in _pieces(binary):
+            if bw * bh < cfg.min_area_px or len(xs) > 4 * cfg.max_area_px:
+                continue
+            rows += piece_blobs(sub, xs, ys, lambda sx, sy: _fitting_ring(sub, sx, sy, cfg))
+        found = Detections.from_rows(unique_rows(rows))
+        if x0 or y0:
+            found.rows[:, :2] += (x0, y0)
+        return found
+
+    def candidates(self, image: np.ndarray, region: tuple[int, int, int, int] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+        """The grey image within `region`, its candidate pixels (uint8 0/255, above the local
+        background plus half `min_contrast`) and the region's origin (x0, y0). (Reused buffer:
+        valid until the next call.)"""
         grey = to_grey(image)
         self._buffers(grey.shape)
         height, width = grey.shape
@@ -363,15 +380,7 @@ class MarkerDetector:
         small = np.clip(cfg.candidate_level(background), 0, 255).astype(np.uint8)
         cv2.resize(small, (x1 - x0, y1 - y0), dst=levels, interpolation=cv2.INTER_LINEAR)
         cv2.compare(sub, levels, cv2.CMP_GT, dst=binary)
-        rows = []
-        for xs, ys, (bx, by, bw, bh) in _pieces(binary):
-            if bw * bh < cfg.min_area_px or len(xs) > 4 * cfg.max_area_px:
-                continue
-            rows += piece_blobs(sub, xs, ys, lambda sx, sy: _fitting_ring(sub, sx, sy, cfg))
-        found = Detections.from_rows(unique_rows(rows))
-        if x0 or y0:
-            found.rows[:, :2] += (x0, y0)
-        return found
+        return sub, binary, (x0, y0)
 
     def windows(self, image: np.ndarray, points: np.ndarray, radius: np.ndarray,
                 marker_px: np.ndarray) -> Detections:

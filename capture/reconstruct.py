@@ -44,7 +44,7 @@ from .track import MarkerTracker, TrackConfig
 from .trajectories import MarkerTrajectories
 from .triangulate import TriangulateConfig, triangulate, undistort
 from .video import probe, read_frames
-from .windows import window_blobs, window_detections
+from .windows import whole_image, window_blobs, window_detections
 
 DEFAULT_CONFIG = data_file("reconstruct.toml")
 
@@ -242,7 +242,8 @@ def _track_frames(paths: list[Path], tracker: MarkerTracker, detect: DetectConfi
         # between full-frame searches, only where the tracker can use what is found
         plan = None if count % detect.full_frame_every == 0 else tracker.search_plan(detect.search_margin_px)
         if plan is None:
-            found = [detector(image) for detector, image in zip(detectors, images)]
+            found = [whole_image(detector, image) if fast else detector(image)
+                     for detector, image in zip(detectors, images)]
         elif not fast:
             # the reference path: each window searched on its own (capture.detect)
             found = [detector.windows(image, points, radius, size) for detector, image, points, radius, size

@@ -22,10 +22,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
+import cv2
 import numpy as np
 
 from . import windows_kernel as kernel
-from .detect import FIELDS, MAX_BLOBS_PER_PIECE, RING_WIDTH, DetectConfig, Detections, unique_rows, window_rows
+from .detect import (FIELDS, MAX_BLOBS_PER_PIECE, RING_WIDTH, DetectConfig, Detections, MarkerDetector, unique_rows,
+                     window_rows)
 from .windows_kernel import MAX_ROWS, MIXED
 
 #: A window's status: nothing accepted in it, one blob, two or more, or left to the per-window method.
@@ -61,6 +63,14 @@ class WindowBlobs:
         return self.all_rows[..., 0, :2]
 
 
+def _read_only(image: np.ndarray) -> np.ndarray:
+    """A read-only view: one compiled variant for decoded frames (read-only) and any other image."""
+    if image.flags.writeable:
+        image = image.view()
+        image.flags.writeable = False
+    return image
+
+
 def window_blobs(images: Sequence[np.ndarray], points: np.ndarray, radius: np.ndarray, marker_px: np.ndarray,
                  config: DetectConfig) -> WindowBlobs:
     """The blobs of every window about `points` (C, K, 2) px with `radius` (C, K) px, the
@@ -74,11 +84,7 @@ def window_blobs(images: Sequence[np.ndarray], points: np.ndarray, radius: np.nd
     marker_px = np.ascontiguousarray(np.broadcast_to(marker_px, (n_cams, n_win)), dtype=float)
     params = _kernel_params(config)
     for c, image in enumerate(images):
-        if image.flags.writeable:
-            # one compiled variant for decoded frames (read-only) and any other image
-            image = image.view()
-            image.flags.writeable = False
-        kernel.measure_windows(image, points[c], radius[c], marker_px[c], params, count[c], rows[c])
+        kernel.measure_windows(_read_only(image), points[c], radius[c], marker_px[c], params, count[c], rows[c])
     return WindowBlobs(rows, count)
 
 
@@ -108,3 +114,23 @@ def window_detections(images: Sequence[np.ndarray], points: np.ndarray, radius: 
                 rows += [tuple(r) for r in blobs.all_rows[c, k, :n].tolist()]
         out.append(Detections.from_rows(unique_rows(rows)))
     return out
+
+
+def whole_image(detector: MarkerDetector, image: np.ndarray) -> Detections:
+    """What `detector(image)` finds in a whole image (capture.detect.MarkerDetector, the
+    reference it is tested against): the same candidate pixels and pieces (OpenCV), each
+    piece's blobs measured by the compiled kernel (capture.windows_kernel.measure_pieces)."""
+    config = detector.config
+    grey, binary, _ = detector.candidates(image)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    rows = np.empty((max(n - 1, 1) * MAX_BLOBS_PER_PIECE, len(FIELDS)))
+    found = kernel.measure_pieces(_read_only(np.ascontiguousarray(grey)), labels, stats, _kernel_params(config),
+                                  _radii(config), rows)
+    return Detections.from_rows(unique_rows([tuple(r) for r in rows[:found].tolist()]))
+
+
+@lru_cache(maxsize=8)
+def _radii(config: DetectConfig) -> np.ndarray:
+    radii = np.array(config.marker_radii_px, dtype=float)
+    radii.flags.writeable = False
+    return radii

@@ -159,14 +159,15 @@ def _cut(image, sx, sy, rho, params, fraction, final, work, labels, stack, out, 
             spill = True
         for ny in range(dy - 1, dy + 2):
             y = sy + ny
-            if y < 0 or y >= height or ny < -reach or ny > reach:
+            if y < 0 or y >= height:
                 continue
             for nx in range(dx - 1, dx + 2):
                 x = sx + nx
-                if x < 0 or x >= width or nx < -reach or nx > reach:
+                # inside the disc (so within the square of labels), the image, not yet taken, above T
+                if nx * nx + ny * ny >= rho2 or x < 0 or x >= width:
                     continue
                 j = (ny + reach) * side + nx + reach
-                if labels[j] == stamp or nx * nx + ny * ny >= rho2 or np.int64(image[y, x]) <= level:
+                if labels[j] == stamp or np.int64(image[y, x]) <= level:
                     continue
                 labels[j] = stamp
                 stack[top, 0] = nx
@@ -256,17 +257,17 @@ def measure_windows(image, points, radius, marker_px, params, count, rows):  # p
     reach_max = int(math.ceil(widest + params[9])) + 1
     side_max = 2 * reach_max + 1
     labels = np.zeros(side_max * side_max, np.int64)
-    stack = np.zeros((side_max * side_max, 2), np.int64)
+    stack = np.empty((side_max * side_max, 2), np.int64)
     work = np.zeros(257, np.int64)                      # a ring's histogram, and the passes so far
-    marks = np.zeros((2 * side_max * side_max, 2), np.int64)
+    marks = np.empty((2 * side_max * side_max, 2), np.int64)
     piece = np.zeros(largest * largest, np.int64)       # each window pixel's piece (below `base`: none yet)
     taken = np.zeros(largest * largest, np.int64)       # stamp of the piece whose blobs took the pixel
-    stack_x = np.zeros(largest * largest, np.int64)
-    stack_y = np.zeros(largest * largest, np.int64)
-    order_x = np.zeros(largest * largest, np.int64)     # the pieces' pixels, piece after piece
-    order_y = np.zeros(largest * largest, np.int64)
-    start = np.zeros(largest * largest + 1, np.int64)   # piece p's pixels: order[start[p]:start[p + 1]]
-    inner = np.zeros(largest * largest, np.bool_)       # the piece does not touch the window's edge
+    stack_x = np.empty(largest * largest, np.int64)
+    stack_y = np.empty(largest * largest, np.int64)
+    order_x = np.empty(largest * largest, np.int64)     # the pieces' pixels, piece after piece
+    order_y = np.empty(largest * largest, np.int64)
+    start = np.empty(largest * largest + 1, np.int64)   # piece p's pixels: order[start[p]:start[p + 1]]
+    inner = np.empty(largest * largest, np.bool_)       # the piece does not touch the window's edge
     out = np.zeros(12)
     stamp = 0
     base = 1
@@ -371,3 +372,92 @@ def measure_windows(image, points, radius, marker_px, params, count, rows):  # p
                     if 0 <= x < size and 0 <= y < size:
                         taken[y * size + x] = stamp
         count[k] = found if found <= MAX_ROWS else MIXED
+
+
+@njit
+def measure_pieces(image, labels, stats, params, radii, rows):  # pragma: no cover - compiled
+    """capture.detect.MarkerDetector's search of a whole image, its pieces measured here: for
+    each 8-connected candidate piece p >= 1 (labels (H, W) int32 and stats (n, 5) int32 of
+    cv2.connectedComponentsWithStats over the image's candidate pixels) whose bounding box
+    holds at least min_area_px pixels and which has at most 4 max_area_px pixels, the blobs of
+    capture.detect.piece_blobs seeded as there, each measured at the smallest of `radii` px
+    whose blob fits its ring (capture.detect._fitting_ring; else at the largest). Writes rows
+    (R, N_FIELDS) in the reference's order (pieces by label, their blobs as found); returns
+    how many, or -1 when `rows` has too few. params as for measure_windows."""
+    min_area, max_area = params[2], params[3]
+    ring_factor, ring_gap = params[6], params[7]
+    n = stats.shape[0]
+    box_max = 1
+    area_max = 1
+    for p in range(1, n):
+        if stats[p, 2] * stats[p, 3] >= min_area and stats[p, 4] <= 4 * max_area:
+            box_max = max(box_max, stats[p, 2] * stats[p, 3])
+            area_max = max(area_max, stats[p, 4])
+    widest = 1.0
+    for r in radii:
+        widest = max(widest, ring_factor * r + ring_gap + r)
+    reach_max = int(math.ceil(widest + params[9])) + 1
+    side_max = 2 * reach_max + 1
+    blob_labels = np.zeros(side_max * side_max, np.int64)
+    stack = np.empty((side_max * side_max, 2), np.int64)
+    work = np.zeros(257, np.int64)
+    marks = np.empty((2 * side_max * side_max, 2), np.int64)
+    out = np.zeros(12)
+    taken = np.zeros(box_max, np.int64)          # stamp of the piece whose blobs took the pixel (its box)
+    xs = np.empty(area_max, np.int64)
+    ys = np.empty(area_max, np.int64)
+    stamp = 0
+    found = 0
+    for p in range(1, n):
+        bx, by, bw, bh = stats[p, 0], stats[p, 1], stats[p, 2], stats[p, 3]
+        if bw * bh < min_area or stats[p, 4] > 4 * max_area:
+            continue
+        count = 0
+        for y in range(by, by + bh):
+            for x in range(bx, bx + bw):
+                if labels[y, x] == p:
+                    xs[count] = x
+                    ys[count] = y
+                    count += 1
+        stamp += 1
+        floor = -1
+        first = True
+        for _ in range(int(params[10])):
+            best = -1
+            best_value = -1
+            for t in range(count):          # raster order: the first of equal levels wins
+                v = np.int64(image[ys[t], xs[t]])
+                if taken[(ys[t] - by) * bw + xs[t] - bx] != stamp and v > floor and v > best_value:
+                    best = t
+                    best_value = v
+            if best < 0:
+                break
+            sx = xs[best]
+            sy = ys[best]
+            got = False
+            level = 0
+            cut_out = False
+            n_marks = 0
+            for r in radii:
+                got, level, cut_out, n_marks = _measure_blob(image, sx, sy, r, params, work, blob_labels, stack,
+                                                             out, marks)
+                if got and math.sqrt(out[2] / math.pi) <= r:
+                    break
+            if first:
+                if not cut_out:
+                    break           # the piece's brightest pixel does not stand out from its surround
+                floor = level
+                first = False
+            if got:
+                if found >= rows.shape[0]:
+                    return -1
+                for j in range(N_FIELDS):
+                    rows[found, j] = out[j]
+                found += 1
+            taken[(sy - by) * bw + sx - bx] = stamp
+            for t in range(n_marks):
+                x = marks[t, 0] - bx
+                y = marks[t, 1] - by
+                if 0 <= x < bw and 0 <= y < bh:
+                    taken[y * bw + x] = stamp
+    return found

@@ -11,12 +11,19 @@
   first run) beside loading them from the cache;
 - triangulated points/s for 2 and 4 views beside cv2.triangulatePoints for 2 views
   (target: faster for any number of views);
+- reconstruct's triangulation step (capture.reconstruct.triangulate_labelled: capture.robust,
+  single views, pairs restored) on the rendered session's labelled detections, beside the
+  same step before capture.robust landed (BEFORE_ROBUST: that commit's triangulate_labelled,
+  capture/triangulate.py and capture/single_view.py, read with `git show` into temporary
+  modules), in the same run;
 - peak memory (ru_maxrss of a fresh interpreter) of reconstruct for a video twice as long
   (target: no more than 10 % higher).
 """
 
 from __future__ import annotations
 
+import ast
+import importlib.util
 import statistics
 import subprocess
 import sys
@@ -31,6 +38,9 @@ import numpy as np
 from tests.bench.common import Row, rate_row
 
 ROOT = Path(__file__).resolve().parent.parent.parent
+#: The commit before capture.robust landed (aee2b86, "Robust multi-view estimates"): the
+#: triangulation step "before" of issue 16.
+BEFORE_ROBUST = "7df4f8eba477c0d0b7ac9d5baa88ad18c8cb3b1e"
 
 
 BENCH_SUBJECT = """
@@ -62,7 +72,7 @@ def _session(folder: Path, duration_s: float, seed: int = 11):
     return rig, load_marker_set(folder / "session" / "markers.toml"), paths
 
 
-def _per_camera_rows(repeats: int, session) -> list[Row]:
+def _per_camera_rows(repeats: int, session) -> tuple[list[Row], object]:
     from capture.reconstruct import load_reconstruct_config, per_frame_in_step, track_videos
     from capture.video import probe, read_frames
 
@@ -94,10 +104,11 @@ def _per_camera_rows(repeats: int, session) -> list[Row]:
         for t in threads:
             t.join()
 
-    labels = {}
+    labels, tracked = {}, {}
 
     def full(compiled=None):
-        labels[compiled] = track_videos(paths, rig, marker_set, config, compiled=compiled).pixels
+        tracked[compiled] = track_videos(paths, rig, marker_set, config, compiled=compiled)
+        labels[compiled] = tracked[compiled].pixels
 
     # interleave them so load from elsewhere on the machine hits them alike
     runs = (("full", full), ("threaded", decode_threaded), ("sequential", decode_sequential),
@@ -137,7 +148,7 @@ def _per_camera_rows(repeats: int, session) -> list[Row]:
             f"the window pass and fast step without the kernels; CPU per camera-frame {cpu_ms['numpy']:.3f} ms "
             f"(CPU ratio {cpu_ms['threaded'] / cpu_ms['numpy']:.2f}); labels of the two paths "
             + (f"identical, centres within {off:.1e} px" if same else "DIFFER")),
-    ]
+    ], tracked[None]
 
 
 def _triangulation_rows(repeats: int) -> list[Row]:
@@ -191,6 +202,79 @@ def _triangulation_rows(repeats: int) -> list[Row]:
                          "triangulate() 4 views (the plain step, before)",
                          note="same points; the robust step also undistorts"))
     return rows
+
+
+def _text_at(commit: str, path: str) -> str:
+    """A file of the repository as it was at `commit` (git show)."""
+    return subprocess.run(["git", "show", f"{commit}:{path}"], cwd=ROOT, capture_output=True, text=True,
+                          check=True).stdout
+
+
+def _module_at(commit: str, path: str, name: str):
+    """The module at `path` as it was at `commit`, as a temporary module capture.<name> (its
+    relative imports resolve to today's capture modules)."""
+    text = _text_at(commit, path)
+    module = importlib.util.module_from_spec(importlib.util.spec_from_loader(f"capture.{name}", loader=None))
+    module.__package__ = "capture"
+    sys.modules[module.__name__] = module      # dataclasses look their module up there
+    exec(compile(text, f"{commit[:7]}:{path}", "exec"), module.__dict__)
+    return module
+
+
+def _step_before_robust():
+    """triangulate_labelled(rig, labelled, triangulate config, single_view config, bodies) as it
+    was at BEFORE_ROBUST, on that commit's capture/triangulate.py and capture/single_view.py."""
+    import __future__
+
+    triangulate_before = _module_at(BEFORE_ROBUST, "capture/triangulate.py", "_triangulate_before_robust")
+    single_view_before = _module_at(BEFORE_ROBUST, "capture/single_view.py", "_single_view_before_robust")
+    text = _text_at(BEFORE_ROBUST, "capture/reconstruct.py")
+    node = next(n for n in ast.parse(text).body if isinstance(n, ast.FunctionDef) and n.name == "triangulate_labelled")
+    namespace = {"np": np, "triangulate": triangulate_before.triangulate, "undistort": triangulate_before.undistort,
+                 "single_view_points": single_view_before.single_view_points}
+    exec(compile(ast.get_source_segment(text, node), f"{BEFORE_ROBUST[:7]}:capture/reconstruct.py", "exec",
+                 flags=__future__.annotations.compiler_flag), namespace)
+    return namespace["triangulate_labelled"]
+
+
+def _step_row(repeats: int, session, tracked) -> Row:
+    """reconstruct's triangulation step now beside the step before capture.robust, same data."""
+    from capture.reconstruct import load_reconstruct_config, triangulate_labelled
+
+    rig, marker_set, _ = session
+    config = load_reconstruct_config()
+    bodies = marker_set.body_indices()
+    radii = np.asarray(marker_set.diameters, dtype=float) / 2
+    task = "triangulation step (triangulate_labelled) vs before capture.robust"
+    try:
+        before = _step_before_robust()
+    except (OSError, subprocess.CalledProcessError) as exc:   # no git, or a clone without that commit
+        return Row(task, float("nan"), "points/s", None, f"before: not found ({exc.__class__.__name__})")
+    n_frames, _, n_markers = tracked.pixels.shape[:3]
+    count = n_frames * n_markers
+    # each call on 10 copies of the session's frames (a step of a few ms is timed too coarsely)
+    pixels = np.concatenate([tracked.pixels] * 10)
+    detections = np.concatenate([tracked.detections] * 10)
+
+    def now():
+        return triangulate_labelled(rig, pixels, config, bodies, detections, radii)
+
+    def then():
+        return before(rig, pixels, config.triangulate, config.single_view, bodies)
+
+    a, b = now(), then()
+    off = np.linalg.norm(a.positions - b[0], axis=-1)
+    both = np.isfinite(off)
+    row = rate_row(task, now, 10 * count, "points/s", repeats, then, 10 * count,
+                   f"before ({BEFORE_ROBUST[:7]})",
+                   note=f"the rendered session's labelled detections ({n_frames} frames x {n_markers} markers, "
+                        f"{len(rig)} cameras, 10 copies per call); 'before' is triangulate_labelled, "
+                        f"capture/triangulate.py and capture/single_view.py at {BEFORE_ROBUST[:7]} (the commit before "
+                        f"aee2b86 landed capture.robust), loaded from git; positions of the two within "
+                        f"{1e3 * np.nanmax(off) if both.any() else float('nan'):.2g} mm (median "
+                        f"{1e3 * np.nanmedian(off) if both.any() else float('nan'):.2g} mm), gaps "
+                        f"{int((~np.isfinite(a.positions[..., 0])).sum())} now vs {int((~np.isfinite(b[0][..., 0])).sum())}")
+    return row
 
 
 _MEMORY_SCRIPT = textwrap.dedent("""
@@ -254,7 +338,8 @@ def bench(repeats: int) -> list[Row]:
     with tempfile.TemporaryDirectory(prefix="bench_capture.") as tmp:
         folder = Path(tmp)
         sessions = {"long": _session(folder / "long", 4.0), "short": _session(folder / "short", 2.0)}
-        rows = _per_camera_rows(repeats, sessions["long"])
+        rows, tracked = _per_camera_rows(repeats, sessions["long"])
+        rows.append(_step_row(repeats, sessions["long"], tracked))
         compile_row = _compile_row()
         rows += [compile_row] if compile_row is not None else []
         rows += _triangulation_rows(repeats)

@@ -85,6 +85,29 @@ def test_window_blobs_as_the_per_window_method(config):
     assert many >= 20
 
 
+def test_whole_image_as_the_reference_detector(config):
+    # the whole-image search with the pieces measured by the kernel against MarkerDetector
+    # (capture.detect: the same pieces measured in numpy, each at the smallest fitting radius)
+    from capture.detect import MarkerDetector
+    from capture.windows import whole_image
+
+    rng = np.random.default_rng(54)
+    detector = MarkerDetector(config.detect)
+    for k in range(3):
+        centres = rng.uniform([14, 14], [1266, 706], (40, 2))
+        centres[20:30] = np.clip(centres[:10] + rng.uniform(6, 14, (10, 2)), 14, [1266, 706])
+        image = draw_discs((720, 1280), centres, rng.uniform(2.5, 12), level=rng.uniform(120, 240), gradient=60,
+                           seed=k)
+        for _ in range(5):
+            x, y = rng.integers(0, 1280), rng.integers(0, 720)
+            cv2.line(image, (int(x), int(y)), (int(x) + 40, int(y) + 10), 235, 3, cv2.LINE_AA)
+            cv2.circle(image, (int(rng.integers(0, 1280)), int(rng.integers(0, 720))), 6, 70, -1, cv2.LINE_AA)
+        ref = detector(image).rows.copy()
+        got = whole_image(detector, image).rows
+        assert len(ref) >= 30
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)      # the same blobs in the same order
+
+
 def test_search_windows_project_as_the_camera_model(config):
     rig = make_rig(4, seed=52)
     setup = FastStepSetup.of(rig, config.track, 1e-3, 3.0)
