@@ -92,7 +92,7 @@ def _cut(image, sx, sy, rho, params, fraction, final, work, labels, stack, out, 
     out, 1 cut out but refused, 2 accepted (final pass) or centroid found (first pass); the
     number of marks). labels: (side^2,) int64 for a square of side 2 ceil(rho) + 1 about the
     seed, a pixel of this pass's blob where it holds this pass's stamp (work[256] counts the
-    passes); stack (side^2, 2)."""
+    passes, work[257:] holds the disc's rows); stack (2 side^2 + 2, 2)."""
     min_contrast = params[0]
     min_area, max_area, max_elongation = params[2], params[3], params[4]
     height, width = image.shape
@@ -118,11 +118,9 @@ def _cut(image, sx, sy, rho, params, fraction, final, work, labels, stack, out, 
         return 0, n_marks
     work[256] += 1
     stamp = work[256]
-    # 8-connected flood fill from the seed over pixels above T inside the disc
-    stack[0, 0] = 0
-    stack[0, 1] = 0
-    labels[reach * side + reach] = stamp
-    top = 1
+    # the disc's half-width in each row (work[257:]: from the top row, dy = -reach)
+    for i in range(side):
+        work[257 + i] = _below(rho2, (i - reach) * (i - reach))
     area = 0
     m00 = 0
     s10 = 0
@@ -136,43 +134,63 @@ def _cut(image, sx, sy, rho, params, fraction, final, work, labels, stack, out, 
     s03 = 0
     spill = False
     edge2 = (rho - 1) * (rho - 1)
+    # the 8-connected blob of the pixels above T inside the disc about the seed, run by run
+    # (scanline fill: each run extended left and right, the rows above and below scanned
+    # along it for the runs they touch)
+    stack[0, 0] = 0
+    stack[0, 1] = 0
+    top = 1
     while top > 0:
         top -= 1
         dx = stack[top, 0]
         dy = stack[top, 1]
-        marks[n_marks, 0] = sx + dx
-        marks[n_marks, 1] = sy + dy
-        n_marks += 1
-        w = np.int64(image[sy + dy, sx + dx]) - level
-        area += 1
-        m00 += w
-        s10 += w * dx
-        s01 += w * dy
-        s20 += w * dx * dx
-        s11 += w * dx * dy
-        s02 += w * dy * dy
-        s30 += w * dx * dx * dx
-        s21 += w * dx * dx * dy
-        s12 += w * dx * dy * dy
-        s03 += w * dy * dy * dy
-        if dx * dx + dy * dy >= edge2:
-            spill = True
-        for ny in range(dy - 1, dy + 2):
-            y = sy + ny
-            if y < 0 or y >= height:
+        row = (dy + reach) * side + reach
+        if labels[row + dx] == stamp:
+            continue
+        y = sy + dy
+        half = work[257 + dy + reach]
+        lo = max(-half, -sx)
+        hi = min(half, width - 1 - sx)
+        xl = dx
+        while xl > lo and labels[row + xl - 1] != stamp and np.int64(image[y, sx + xl - 1]) > level:
+            xl -= 1
+        xr = dx
+        while xr < hi and labels[row + xr + 1] != stamp and np.int64(image[y, sx + xr + 1]) > level:
+            xr += 1
+        for x in range(xl, xr + 1):
+            labels[row + x] = stamp
+            marks[n_marks, 0] = sx + x
+            marks[n_marks, 1] = y
+            n_marks += 1
+            w = np.int64(image[y, sx + x]) - level
+            area += 1
+            m00 += w
+            s10 += w * x
+            s01 += w * dy
+            s20 += w * x * x
+            s11 += w * x * dy
+            s02 += w * dy * dy
+            s30 += w * x * x * x
+            s21 += w * x * x * dy
+            s12 += w * x * dy * dy
+            s03 += w * dy * dy * dy
+            if x * x + dy * dy >= edge2:
+                spill = True
+        for ny in range(dy - 1, dy + 2, 2):
+            if ny < -reach or ny > reach or sy + ny < 0 or sy + ny >= height:
                 continue
-            for nx in range(dx - 1, dx + 2):
-                x = sx + nx
-                # inside the disc (so within the square of labels), the image, not yet taken, above T
-                if nx * nx + ny * ny >= rho2 or x < 0 or x >= width:
-                    continue
-                j = (ny + reach) * side + nx + reach
-                if labels[j] == stamp or np.int64(image[y, x]) <= level:
-                    continue
-                labels[j] = stamp
-                stack[top, 0] = nx
-                stack[top, 1] = ny
-                top += 1
+            half = work[257 + ny + reach]
+            nrow = (ny + reach) * side + reach
+            run = False
+            for nx in range(max(xl - 1, -half, -sx), min(xr + 1, half, width - 1 - sx) + 1):
+                if labels[nrow + nx] != stamp and np.int64(image[sy + ny, sx + nx]) > level:
+                    if not run:
+                        stack[top, 0] = nx
+                        stack[top, 1] = ny
+                        top += 1
+                        run = True
+                else:
+                    run = False
     total = float(m00)
     cx = s10 / total
     cy = s01 / total
@@ -257,13 +275,13 @@ def measure_windows(image, points, radius, marker_px, params, count, rows):  # p
     reach_max = int(math.ceil(widest + params[9])) + 1
     side_max = 2 * reach_max + 1
     labels = np.zeros(side_max * side_max, np.int64)
-    stack = np.empty((side_max * side_max, 2), np.int64)
-    work = np.zeros(257, np.int64)                      # a ring's histogram, and the passes so far
+    stack = np.empty((2 * side_max * side_max + 2, 2), np.int64)
+    work = np.zeros(257 + side_max, np.int64)           # a ring's histogram, the passes so far, a disc's rows
     marks = np.empty((2 * side_max * side_max, 2), np.int64)
     piece = np.zeros(largest * largest, np.int64)       # each window pixel's piece (below `base`: none yet)
     taken = np.zeros(largest * largest, np.int64)       # stamp of the piece whose blobs took the pixel
-    stack_x = np.empty(largest * largest, np.int64)
-    stack_y = np.empty(largest * largest, np.int64)
+    stack_x = np.empty(2 * largest * largest + 2, np.int64)     # a pixel is pushed from above and below at most
+    stack_y = np.empty(2 * largest * largest + 2, np.int64)
     order_x = np.empty(largest * largest, np.int64)     # the pieces' pixels, piece after piece
     order_y = np.empty(largest * largest, np.int64)
     start = np.empty(largest * largest + 1, np.int64)   # piece p's pixels: order[start[p]:start[p + 1]]
@@ -304,12 +322,15 @@ def measure_windows(image, points, radius, marker_px, params, count, rows):  # p
         n_pieces = 0
         filled = 0
         for y in range(size):
+            if image[y0 + y, x0:x0 + size].max() <= level:
+                continue            # no candidate in this row (most rows of a window)
             for x in range(size):
                 if np.int64(image[y0 + y, x0 + x]) <= level or piece[y * size + x] >= base:
                     continue
                 start[n_pieces] = filled
+                label = base + n_pieces
                 edge = False
-                piece[y * size + x] = base + n_pieces
+                # the piece, run by run (scanline fill, as capture.windows_kernel._cut's)
                 stack_x[0] = x
                 stack_y[0] = y
                 depth = 1
@@ -317,19 +338,37 @@ def measure_windows(image, points, radius, marker_px, params, count, rows):  # p
                     depth -= 1
                     cx = stack_x[depth]
                     cy = stack_y[depth]
-                    order_x[filled] = cx
-                    order_y[filled] = cy
-                    filled += 1
-                    if cy == 0 or cy == size - 1 or cx == 0 or cx == size - 1:
+                    row = cy * size
+                    if piece[row + cx] >= base:
+                        continue
+                    xl = cx
+                    while xl > 0 and piece[row + xl - 1] < base and np.int64(image[y0 + cy, x0 + xl - 1]) > level:
+                        xl -= 1
+                    xr = cx
+                    while (xr < size - 1 and piece[row + xr + 1] < base
+                           and np.int64(image[y0 + cy, x0 + xr + 1]) > level):
+                        xr += 1
+                    for xx in range(xl, xr + 1):
+                        piece[row + xx] = label
+                        order_x[filled] = xx
+                        order_y[filled] = cy
+                        filled += 1
+                    if cy == 0 or cy == size - 1 or xl == 0 or xr == size - 1:
                         edge = True
-                    for ny in range(max(cy - 1, 0), min(cy + 2, size)):
-                        for nx in range(max(cx - 1, 0), min(cx + 2, size)):
-                            q = ny * size + nx
-                            if piece[q] < base and np.int64(image[y0 + ny, x0 + nx]) > level:
-                                piece[q] = base + n_pieces
-                                stack_x[depth] = nx
-                                stack_y[depth] = ny
-                                depth += 1
+                    for ny in range(cy - 1, cy + 2, 2):
+                        if ny < 0 or ny >= size:
+                            continue
+                        nrow = ny * size
+                        run = False
+                        for nx in range(max(xl - 1, 0), min(xr + 1, size - 1) + 1):
+                            if piece[nrow + nx] < base and np.int64(image[y0 + ny, x0 + nx]) > level:
+                                if not run:
+                                    stack_x[depth] = nx
+                                    stack_y[depth] = ny
+                                    depth += 1
+                                    run = True
+                            else:
+                                run = False
                 inner[n_pieces] = not edge
                 n_pieces += 1
         start[n_pieces] = filled
@@ -399,8 +438,8 @@ def measure_pieces(image, labels, stats, params, radii, rows):  # pragma: no cov
     reach_max = int(math.ceil(widest + params[9])) + 1
     side_max = 2 * reach_max + 1
     blob_labels = np.zeros(side_max * side_max, np.int64)
-    stack = np.empty((side_max * side_max, 2), np.int64)
-    work = np.zeros(257, np.int64)
+    stack = np.empty((2 * side_max * side_max + 2, 2), np.int64)
+    work = np.zeros(257 + side_max, np.int64)
     marks = np.empty((2 * side_max * side_max, 2), np.int64)
     out = np.zeros(12)
     taken = np.zeros(box_max, np.int64)          # stamp of the piece whose blobs took the pixel (its box)
