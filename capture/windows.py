@@ -126,6 +126,8 @@ def whole_image(detector: MarkerDetector, image: np.ndarray) -> Detections:
     rows = np.empty((max(n - 1, 1) * MAX_BLOBS_PER_PIECE, len(FIELDS)))
     found = kernel.measure_pieces(_read_only(np.ascontiguousarray(grey)), labels, stats, _kernel_params(config),
                                   _radii(config), rows)
+    if found < 0:       # more blobs than rows for them (MAX_BLOBS_PER_PIECE per piece): cannot happen
+        return detector(image)
     return Detections.from_rows(unique_rows([tuple(r) for r in rows[:found].tolist()]))
 
 

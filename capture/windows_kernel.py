@@ -92,7 +92,8 @@ def _cut(image, sx, sy, rho, params, fraction, final, work, labels, stack, out, 
     out, 1 cut out but refused, 2 accepted (final pass) or centroid found (first pass); the
     number of marks). labels: (side^2,) int64 for a square of side 2 ceil(rho) + 1 about the
     seed, a pixel of this pass's blob where it holds this pass's stamp (work[256] counts the
-    passes, work[257:] holds the disc's rows); stack (2 side^2 + 2, 2)."""
+    passes, work[257:] holds the disc's rows); stack (4 side^2 + 4, 2) (a run pushes at most
+    one pixel per run it touches in the rows above and below: width + 3)."""
     min_contrast = params[0]
     min_area, max_area, max_elongation = params[2], params[3], params[4]
     height, width = image.shape
@@ -275,13 +276,15 @@ def measure_windows(image, points, radius, marker_px, params, count, rows):  # p
     reach_max = int(math.ceil(widest + params[9])) + 1
     side_max = 2 * reach_max + 1
     labels = np.zeros(side_max * side_max, np.int64)
-    stack = np.empty((2 * side_max * side_max + 2, 2), np.int64)
+    stack = np.empty((4 * side_max * side_max + 4, 2), np.int64)
     work = np.zeros(257 + side_max, np.int64)           # a ring's histogram, the passes so far, a disc's rows
     marks = np.empty((2 * side_max * side_max, 2), np.int64)
     piece = np.zeros(largest * largest, np.int64)       # each window pixel's piece (below `base`: none yet)
     taken = np.zeros(largest * largest, np.int64)       # stamp of the piece whose blobs took the pixel
-    stack_x = np.empty(2 * largest * largest + 2, np.int64)     # a pixel is pushed from above and below at most
-    stack_y = np.empty(2 * largest * largest + 2, np.int64)
+    # a run pushes at most one pixel per run of the rows above and below along it (width + 3):
+    # at most 4 pushes per pixel filled
+    stack_x = np.empty(4 * largest * largest + 4, np.int64)
+    stack_y = np.empty(4 * largest * largest + 4, np.int64)
     order_x = np.empty(largest * largest, np.int64)     # the pieces' pixels, piece after piece
     order_y = np.empty(largest * largest, np.int64)
     start = np.empty(largest * largest + 1, np.int64)   # piece p's pixels: order[start[p]:start[p + 1]]
@@ -438,7 +441,7 @@ def measure_pieces(image, labels, stats, params, radii, rows):  # pragma: no cov
     reach_max = int(math.ceil(widest + params[9])) + 1
     side_max = 2 * reach_max + 1
     blob_labels = np.zeros(side_max * side_max, np.int64)
-    stack = np.empty((2 * side_max * side_max + 2, 2), np.int64)
+    stack = np.empty((4 * side_max * side_max + 4, 2), np.int64)
     work = np.zeros(257 + side_max, np.int64)
     marks = np.empty((2 * side_max * side_max, 2), np.int64)
     out = np.zeros(12)

@@ -50,6 +50,13 @@ def test_window_blobs_as_the_per_window_method(config):
             x, y = rng.integers(0, 1280), rng.integers(0, 720)
             cv2.line(image, (int(x), int(y)), (int(x) + 40, int(y) + 10), 235, 3, cv2.LINE_AA)
             cv2.circle(image, (int(rng.integers(0, 1280)), int(rng.integers(0, 720))), 6, 70, -1, cv2.LINE_AA)
+        # pieces of awkward shapes (rings, arcs opening any way, a spiral's turns) about some
+        # markers: the fills' runs must meet again around holes and bends
+        shapes = np.random.default_rng(100 + k)
+        for x, y in centres[30:40].astype(int):
+            r = int(shapes.integers(7, 20))
+            cv2.ellipse(image, (int(x), int(y)), (r, r), 0, int(shapes.integers(0, 360)),
+                        int(shapes.integers(200, 360)), 230, int(shapes.integers(2, 4)), cv2.LINE_AA)
         images.append(image)
         # windows a few px to tens of px off the markers, radii from 5 to 95 px (sizes mixed in one frame)
         points.append(np.vstack([centres, rng.uniform([0, 0], [1280, 720], (20, 2))]) + rng.normal(0, 8, (60, 2)))
