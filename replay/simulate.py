@@ -311,7 +311,10 @@ def _run(robot: Robot, settings: ControlSettings, batch: _Batch, references: lis
     for r in references:
         if id(r) not in terms:
             terms[id(r)] = reference_leg_terms(robot, r.pose, r.twist)
-    Q = np.stack([terms[id(r)] for r in references], axis=1)  # (S, B, 5, 6)
+    if len(terms) == 1:  # one motion for every run (a sweep of surfaces and forces): a view, not B copies
+        Q = np.broadcast_to(next(iter(terms.values()))[:, None], (S, B, 5, 6))
+    else:
+        Q = np.stack([terms[id(r)] for r in references], axis=1)  # (S, B, 5, 6)
     zeta_ref = side[:, None] * ref_pose[:, :, 2]  # (B, S) the reference's height along the normal
     dzeta_ref = side[:, None] * ref_twist[:, :, 2]
     l0 = np.sqrt(Q[:, :, 0])  # (S, B, 6) the unmodified reference legs
