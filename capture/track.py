@@ -94,10 +94,10 @@ class _Views:
         for c, (px, rows) in enumerate(zip(self.px, self.rows)):
             if rows is None or len(px) == 0:
                 continue
-            for m in np.flatnonzero(np.isfinite(labels[c, :, 0])):
-                j = np.flatnonzero((px == labels[c, m]).all(axis=1))
-                if j.size:
-                    out[c, m] = rows[j[0]]
+            # each labelled pixel's detection: the first with its exact coordinates (all markers at once)
+            same = (labels[c][:, None] == px[None]).all(axis=-1)            # (M, n); False where NaN
+            found = same.any(axis=1)
+            out[c, found] = rows[same.argmax(axis=1)[found]]
         return out
 
 
