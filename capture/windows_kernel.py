@@ -325,7 +325,10 @@ def measure_windows(image, points, radius, marker_px, params, count, rows):  # p
         n_pieces = 0
         filled = 0
         for y in range(size):
-            if image[y0 + y, x0:x0 + size].max() <= level:
+            brightest = 0
+            for x in range(x0, x0 + size):
+                brightest = max(brightest, image[y0 + y, x])
+            if brightest <= level:
                 continue            # no candidate in this row (most rows of a window)
             for x in range(size):
                 if np.int64(image[y0 + y, x0 + x]) <= level or piece[y * size + x] >= base:
