@@ -6,8 +6,11 @@ pinned (`PINS`; a regression past that fails CI), and writes its README row from
 measurement: `python -m tests.figures` prints the figures, `python -m tests.figures --write`
 rewrites those rows of README.md (each found by its "reproduce" cell). So the README says
 what the tests hold, measured in one run. Figures of the closed loop and of the robot's models
-against MuJoCo, scikit-fuzzy and their own inverse (each a few seconds); the others are held
-by their own tests (see the README).
+against MuJoCo, scikit-fuzzy and their own inverse, and the real photos' calibration beside
+Qualisys (each a few seconds; tests/test_figures.py); the sample sessions' calibration, jaw
+pose and workspace beside the virtual rig's truth, measured on the demo the suite runs once
+(DEMO_FIGURES; pinned in tests/pipeline/test_demo.py; `--demo DIR` measures a demo folder
+written with `--seconds 2.5`, else a demo is run). The others are held by their own tests.
 """
 
 from __future__ import annotations
@@ -193,6 +196,139 @@ FIGURES += [
            lambda m: f"| fuzzy block vs scikit-fuzzy, {m['fuzzy_inputs']} inputs | {m['fuzzy_vs_skfuzzy']:.1e} |"),
 ]
 
+# --- calibration of real photos: Pose2Sim's demo intrinsics photos beside its Qualisys calibration
+# Measured at pinning (package, session 3): fx within 0.58 % of Qualisys, RMS 0.207-0.220 px on
+# all four cameras (test_calibration.py holds 1 % and 0.3 px on three of four).
+PINS.update({
+    "real_fx_pct": 0.87,
+    "real_rms_px": 0.33,
+})
+
+
+def calibration_real() -> dict[str, float]:
+    """Intrinsics from Pose2Sim's board photos of its four cameras (4 x 7 inner corners, 60 mm)
+    beside the focal lengths of its Qualisys calibration (Calib.qca.txt, 1/64 px units): the
+    worst |fx / fx_Qualisys - 1| and the RMS reprojection per camera (tests/capture/test_calibration.py)."""
+    import re
+
+    import cv2
+
+    from capture.calibration import Board, calibrate_intrinsics, find_board
+
+    real = ROOT.parent / "shared" / "data" / "real" / "pose2sim-demo"
+    qualisys_fx = [float(v) / 64 for v in re.findall(r'focalLengthU="([\d.]+)"', (real / "Calib.qca.txt").read_text())]
+    board = Board(4, 7, 0.060)
+    fx_pct, rms = [], []
+    for cam in range(4):
+        detections = {}
+        for i, path in enumerate(sorted((real / "intrinsics" / f"int_cam0{cam + 1}_img").glob("*.jpg"))):
+            corners = find_board(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), board, oriented=False)
+            if corners is not None:
+                detections[i] = corners
+        intr = calibrate_intrinsics(detections, board, (1088, 1920))
+        fx_pct.append(100 * abs(float(intr.K[0, 0]) / qualisys_fx[cam] - 1))
+        rms.append(float(intr.rms_px))
+    return {"real_fx_pct": max(fx_pct), "real_rms_px": max(rms), "real_rms_px_least": min(rms), "cameras": len(rms)}
+
+
+FIGURES += [
+    Figure("`pytest tests/capture/test_calibration.py -k real`", calibration_real,
+           lambda m: f"| calibration, Pose2Sim photos vs Qualisys | RMS {m['real_rms_px_least']:.2f}-"
+                     f"{m['real_rms_px']:.2f} px on {m['cameras']} of 4 cameras; fx within {m['real_fx_pct']:.1f} % |"),
+]
+
+
+# --- the sample sessions as the suite's demo renders, calibrates and processes them
+# (`jawlab demo --seconds 2.5`, tests/pipeline/test_demo.py, which pins these in the same run;
+# `python -m tests.figures` runs that demo itself). Each figure takes the demo's folder.
+DEMO_SECONDS = 2.5
+DEMO_REPRODUCE = "`jawlab demo --out d --seconds 2.5` (`pytest tests/pipeline/test_demo.py`)"
+# Measured at pinning (package, session 3, the suite's demo from the wheel): focal lengths within
+# 0.047 %, principal points 0.31 %, centres 0.29 mm, RMS 0.056-0.063 px (9 cameras); raw pose
+# 0.102 mm (x of the two-camera S2) and 0.054 deg, 16 of 750 frames without a pose; workspace
+# 0.177 mm and 0.067 deg. (tests/capture/test_calibration.py holds 0.5 %, 1 mm, 0.3 px.)
+PINS_DEMO: dict[str, float] = {
+    "calib_focal_pct": 0.07,
+    "calib_principal_pct": 0.46,
+    "calib_centre_mm": 0.44,
+    "calib_rms_px": 0.094,
+    "pose_mm": 0.15,
+    "pose_deg": 0.082,
+    "frames_without_pose": 24,
+    "workspace_mm": 0.27,
+    "workspace_deg": 0.10,
+}
+
+
+def _demo_sessions(demo: Path) -> list[tuple[str, Path, Path]]:
+    """(name, session folder, processed folder) of each subject of a demo's folder."""
+    return [(p.name, demo / "sessions" / p.name, p) for p in sorted((demo / "processed").iterdir())]
+
+
+def demo_calibration(demo: Path) -> dict[str, float]:
+    """Each sample session's calibration from its board footage beside the virtual rig's true
+    cameras (the same world: the board at calibration frame 0): focal lengths, principal points,
+    camera centres, and the bundle adjustment's reprojection RMS."""
+    import json
+
+    import numpy as np
+
+    from capture.camera import Rig
+
+    f_pct, c_pct, centre_mm, rms = [], [], [], []
+    for _, session, _ in _demo_sessions(demo):
+        true, est = Rig.from_toml(session / "truth" / "cameras.toml"), Rig.from_toml(session / "calibration" / "cameras.toml")
+        report = json.loads((session / "calibration" / "report.json").read_text())
+        for cam in true:
+            e = est[cam.name]
+            f_pct.append(100 * float(np.abs(np.diag(e.K)[:2] / np.diag(cam.K)[:2] - 1).max()))
+            c_pct.append(100 * float(np.abs(e.K[:2, 2] / cam.K[:2, 2] - 1).max()))
+            centre_mm.append(1e3 * float(np.linalg.norm(e.center - cam.center)))
+            rms.append(float(report["cameras"][cam.name]["rms_px"]))
+    return {"calib_focal_pct": max(f_pct), "calib_principal_pct": max(c_pct), "calib_centre_mm": max(centre_mm),
+            "calib_rms_px": max(rms), "calib_rms_px_least": min(rms), "cameras": len(rms),
+            "sessions": len(_demo_sessions(demo))}
+
+
+def demo_pose(demo: Path) -> dict[str, float]:
+    """Each sample session's raw jaw pose (before filtering) against the truth, per DOF RMS over
+    the frames with a pose, and its workspace table against the truth's smoothed by the same
+    moving average (tests/pipeline/compare_truth.py)."""
+    import numpy as np
+
+    from tests.pipeline.compare_truth import errors
+
+    found = [(name, errors(session, out)) for name, session, out in _demo_sessions(demo)]
+    mm = [(float(e["pose_rms"][:3].max()) * 1e3, name, "xyz"[int(e["pose_rms"][:3].argmax())]) for name, e in found]
+    deg = [float(np.degrees(e["pose_rms"][3:].max())) for _, e in found]
+    space = [e["workspace"]["all truth frames"] for _, e in found]
+    worst = max(mm)
+    return {"pose_mm": worst[0], "pose_deg": max(deg), "pose_worst": f"{worst[2]} of {worst[1]}",
+            "frames_without_pose": sum(e["no_pose"] for _, e in found), "frames": sum(e["frames"] for _, e in found),
+            "workspace_mm": max(m for m, _ in space), "workspace_deg": max(d for _, d in space),
+            "sessions": len(found)}
+
+
+DEMO_FIGURES = [
+    Figure(f"`jawlab demo --out d --seconds {DEMO_SECONDS:g}`; `pytest tests/pipeline/test_demo.py -k figure_calibration`",
+           demo_calibration,
+           lambda m: f"| calibration of the {m['sessions']} sample sessions ({DEMO_SECONDS:g} s each; {m['cameras']} "
+                     f"cameras) vs the true rig | f within {m['calib_focal_pct']:.3f} %, principal points within "
+                     f"{m['calib_principal_pct']:.2f} %, centres within {m['calib_centre_mm']:.2f} mm, RMS "
+                     f"{m['calib_rms_px_least']:.3f}-{m['calib_rms_px']:.3f} px |"),
+    Figure(f"`jawlab demo --out d --seconds {DEMO_SECONDS:g}`; `pytest tests/pipeline/test_demo.py -k figure_pose`",
+           demo_pose,
+           lambda m: f"| jaw pose on the {m['sessions']} sample sessions ({DEMO_SECONDS:g} s each), head moving, "
+                     f"before filtering | within {m['pose_mm']:.3f} mm and {m['pose_deg']:.3f} deg RMS per DOF (the "
+                     f"worst, {m['pose_worst']}), a pose in {m['frames'] - m['frames_without_pose']} of {m['frames']} "
+                     f"frames (full length: docs/capture.md) |"),
+    Figure(f"`jawlab demo --out d --seconds {DEMO_SECONDS:g}`; `pytest tests/pipeline/test_demo.py -k figure_workspace`",
+           demo_pose,
+           lambda m: f"| their workspace tables vs the truth's with the same filter | within {m['workspace_mm']:.3f} "
+                     f"mm and {m['workspace_deg']:.3f} deg |"),
+]
+
+
 def readme_with(text: str, rows: dict[str, str]) -> str:
     """README text with the row ending in each `reproduce` cell replaced by its new first cells."""
     for reproduce, cells in rows.items():
@@ -203,12 +339,39 @@ def readme_with(text: str, rows: dict[str, str]) -> str:
     return text
 
 
+def check(figure: Figure, measured: dict[str, float], pins: dict[str, float]) -> None:
+    """AssertionError when a pinned figure is past its pin (an upper bound; `_min` keys a lower
+    one) or the README's row no longer says what was measured."""
+    pinned = {k: v for k, v in pins.items() if k in measured}
+    assert pinned, f"{figure.measure.__name__}: nothing pinned"
+    beyond = {k: (measured[k], bound) for k, bound in pinned.items()
+              if (measured[k] < bound if k.endswith("_min") else measured[k] > bound)}
+    assert beyond == {}, f"figures past their pins (measured, pin): {beyond}"
+    readme = (ROOT / "README.md").read_text()
+    assert f"{figure.row(measured)} {figure.reproduce} |" in readme, (
+        "README.md's row no longer says what was measured: run `python -m tests.figures --write`")
+
+
+def _demo_folder(argv: list[str]) -> Path:
+    """`--demo DIR` (a demo folder written with --seconds DEMO_SECONDS), else a new demo run."""
+    if "--demo" in argv:
+        return Path(argv[argv.index("--demo") + 1])
+    import tempfile
+
+    from pipeline.demo import demo
+
+    folder = Path(tempfile.mkdtemp(prefix="figures-demo-")) / "d"
+    demo(folder, seconds=DEMO_SECONDS)
+    return folder
+
+
 def main(argv: list[str]) -> int:
     rows = {}
-    for figure in FIGURES:
-        measured = figure.measure()
+    demo = _demo_folder(argv)
+    for figure in FIGURES + DEMO_FIGURES:
+        measured = figure.measure(demo) if figure in DEMO_FIGURES else figure.measure()
         rows[figure.reproduce] = figure.row(measured)
-        print(figure.reproduce, {k: f"{v:.4g}" for k, v in measured.items()})
+        print(figure.reproduce, {k: f"{v:.4g}" if isinstance(v, float) else v for k, v in measured.items()})
     if "--write" in argv:
         readme = ROOT / "README.md"
         readme.write_text(readme_with(readme.read_text(), rows))

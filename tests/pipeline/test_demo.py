@@ -15,6 +15,7 @@ import json
 import re
 import shutil
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -24,12 +25,13 @@ import pytest
 from pipeline import demo, tables
 from pipeline.files import parquet_metadata
 from pipeline.rerun_log.readback import read_rrd, timelines, verify
+from tests import figures
 from tests.installed import installed
 from tests.pipeline.interrupt import interrupt_while_logging, pause_after
 
 pytestmark = pytest.mark.slow  # one demo run, about 25-40 s on 2 cores, shared by all tests here
 
-DEMO_SECONDS = 2.5
+DEMO_SECONDS = figures.DEMO_SECONDS  # 2.5
 _CACHE: dict = {}
 
 
@@ -37,11 +39,19 @@ def demo_output(tmp_path_factory) -> tuple[Path, str]:
     """Run `jawlab demo` once (installed, shortened subjects): its folder and what it printed."""
     if "run" not in _CACHE:
         inst = installed(tmp_path_factory)
-        done = inst.run("demo", "--out", "d", "--seconds", str(DEMO_SECONDS))
+        t0 = time.perf_counter()
+        done = inst.run("demo", "--out", "d", "--seconds", str(DEMO_SECONDS), timeout=1800)
+        _CACHE["seconds"] = time.perf_counter() - t0
         _CACHE["run"] = (done.returncode, inst.empty / "d", done.stdout, done.stderr)
     code, out, text, err = _CACHE["run"]
     assert code == 0, text + err
     return out, text
+
+
+def demo_seconds(tmp_path_factory) -> float:
+    """How long that one demo run took (s, wall), e.g. to spread interrupts over a run."""
+    demo_output(tmp_path_factory)
+    return _CACHE["seconds"]
 
 
 @pytest.fixture(scope="module")
@@ -216,3 +226,11 @@ def test_demo_refuses_a_bad_duration_before_writing_anything(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "d"), "--seconds", "0"]) == 2
     assert "--seconds 0: must be a positive number" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.parametrize("figure", figures.DEMO_FIGURES, ids=["figure_calibration", "figure_pose", "figure_workspace"])
+def test_demo_figure_within_its_pin_and_in_the_readme(demo_run, figure):
+    """The sample sessions' README rows (calibration beside the true rig, jaw pose and workspace
+    beside the truth) at about 1.5x what this demo measures (tests/figures.py)."""
+    out, _, _ = demo_run
+    figures.check(figure, figure.measure(out), figures.PINS_DEMO)
