@@ -7,53 +7,65 @@ nothing of the two runs mixed; the user's own file in the folder untouched.
 Kill moments: half uniform over a full run's length (measured first, in this test), half
 in its last 30 %, where the outputs are written. JAWLAB_INTERRUPTS sets how many per
 command (default 30).
+
+What makes a stop cheap (the suite's CPU): every run is forked from one warm process that has
+imported the commands' modules (tests/faults/zygote.py), so a run is its own work and every
+moment falls in it, none in the seconds of imports; and the stops are shared among fewer
+runs (RUNS_PER_STOP): each run is stopped for good at its last moment, with its signal
+(SIGKILL, SIGINT, SIGKILL, SIGTERM in turn), and at each earlier moment it is frozen
+(SIGSTOP), its folder copied and checked as a SIGKILL there leaves it (a killed process
+writes nothing more: the files are what a kill leaves), then continued (SIGCONT). The real
+stops chain (each run starts from what the previous stop left, leftovers of a killed one
+included); the frozen ones are checked against the same previous set.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import random
 import shutil
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
 
-from jawcore.atomic import read_manifest, recover
+from jawcore.atomic import OLD, read_manifest, recover
 from tests.faults.conftest import snapshot
+from tests.faults.zygote import Zygote
 
 ROOT = Path(__file__).resolve().parents[2]
 RERUN = Path(sys.executable).with_name("rerun")
 N = int(os.environ.get("JAWLAB_INTERRUPTS", "30"))
+#: Real (chained) runs per stop; the other stops are frozen copies within those runs.
+RUNS_PER_STOP = 0.4
+#: Each real run's last stop, in turn.
+SIGNALS = (signal.SIGKILL, signal.SIGINT, signal.SIGKILL, signal.SIGTERM)
 
 pytestmark = pytest.mark.slow
 
 
-def jawlab(args: list[str]) -> list[str]:
-    return [sys.executable, "-c", "import sys; from pipeline.cli import main; sys.exit(main(sys.argv[1:]))", *args]
+@pytest.fixture(scope="module")
+def zygote():
+    z = Zygote()
+    yield z
+    z.close()
 
 
-def run_to_end(args: list[str]) -> float:
+def run_to_end(z: Zygote, args: list[str], log: Path) -> float:
     t0 = time.perf_counter()
-    proc = subprocess.run(jawlab(args), cwd=ROOT, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
+    z.start(args, log)
+    z.wait(900)
+    code = z.exit_code()
+    assert code == 0, log.read_text()
     return time.perf_counter() - t0
 
 
-def run_and_stop(args: list[str], after_s: float, sig: int) -> int:
-    proc = subprocess.Popen(jawlab(args), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        proc.wait(timeout=after_s)
-    except subprocess.TimeoutExpired:
-        proc.send_signal(sig)
-        proc.wait(timeout=120)
-    return proc.returncode
-
-
 def verify_rrd(path: Path) -> None:
+    import subprocess
+
     proc = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True)
     said = proc.stdout + proc.stderr
     assert proc.returncode == 0 and "1 file verified" in said, f"{path}: {said}"
@@ -93,27 +105,102 @@ def state_of(dest: Path, old: dict[str, str], old_written: str) -> str:
     return "new"
 
 
-def interrupt_many(dest: Path, args: list[str], seed: int, full_s: float, user_file: str = "notes.txt",
-                   stops: int = N):
-    (dest / user_file).write_text("the user's own notes\n")
+def frozen_copy(pid: int, dest: Path, into: Path) -> Path:
+    """`dest` as a SIGKILL at this moment would leave it: the process frozen (SIGSTOP), the
+    folder and a previous set moved aside beside it (what `recover` puts back) copied into
+    `into`, the process continued. Returns the copy of `dest`."""
+    os.kill(pid, signal.SIGSTOP)
+    tasks = Path(f"/proc/{pid}/task")
+    for _ in range(2000):  # until every thread has stopped (or the process has ended)
+        try:
+            if all((t / "stat").read_text().rsplit(")", 1)[1].split()[0] in "TtZX" for t in tasks.iterdir()):
+                break
+        except (FileNotFoundError, ProcessLookupError):
+            break
+        time.sleep(0.001)
+    into.mkdir(parents=True)
+    try:
+        if dest.exists():
+            shutil.copytree(dest, into / dest.name, symlinks=True)
+        for entry in dest.parent.iterdir():
+            if entry.name.startswith(f".{dest.name}.") and entry.name.endswith(OLD):
+                shutil.copytree(entry, into / entry.name, symlinks=True)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    return into / dest.name
+
+
+def stop_plan(seed: int, full_s: float, stops: int, runs: int,
+              signals: tuple = SIGNALS) -> list[tuple[list[float], int | None]]:
+    """The seeded moments (s into a run), shared among `runs` runs: each run's moments in order
+    (its last one the real stop) and its signal (None: every moment frozen, the run let end)."""
     rng = random.Random(seed)
+    moments = [rng.uniform(0.2, full_s * 1.05) if i % 2 == 0 else rng.uniform(0.7 * full_s, full_s * 1.05)
+               for i in range(stops)]
+    return [(sorted(moments[r::runs]), signals[r % len(signals)]) for r in range(runs) if moments[r::runs]]
+
+
+def run_and_stop(z: Zygote, args: list[str], dest: Path, moments: list[float], sig: int | None, scratch: Path,
+                 log: Path) -> list[tuple[float, str, Path | None]]:
+    """One run, frozen and copied at each moment but the last, stopped with `sig` at the last
+    (`sig` None: frozen at the last too, and left to end).
+    Returns (moment, 'frozen' / 'stopped' / 'past the end', the copy) per moment. The run must
+    end by the signal or by itself with success (never an error of its own)."""
+    pid = z.start(args, log)
+    start, paused, ended, seen = time.perf_counter(), 0.0, False, []
+    try:
+        for k, t in enumerate(moments):
+            if not ended:
+                ended = z.wait(start + paused + t - time.perf_counter())
+            if ended:
+                seen.append((t, "past the end", None))
+            elif k < len(moments) - 1 or sig is None:
+                t0 = time.perf_counter()
+                seen.append((t, "frozen", frozen_copy(pid, dest, scratch / str(k))))
+                paused += time.perf_counter() - t0
+            else:
+                os.kill(pid, sig)
+                seen.append((t, "stopped", None))
+        if not z.wait(120 if sig is not None else 1800):
+            os.kill(pid, signal.SIGKILL)
+            z.wait(60)
+    finally:
+        if not z.wait(0):
+            os.kill(pid, signal.SIGKILL)
+        code = z.exit_code()
+    # 0: done before the stop; 130/143: SIGINT/SIGTERM caught; negative: ended by that signal
+    ends = (0,) if sig is None else (0, 130, 143, -signal.SIGKILL, -signal.SIGINT, -signal.SIGTERM)
+    assert code in ends, f"exit {code}: {log.read_text()}"
+    return seen
+
+
+def interrupt_many(z: Zygote, dest: Path, args: list[str], seed: int, full_s: float, scratch: Path,
+                   user_file: str = "notes.txt", stops: int = N, runs: int | None = None, signals: tuple = SIGNALS):
+    runs = runs or max(1, math.ceil(RUNS_PER_STOP * stops))
+    (dest / user_file).write_text("the user's own notes\n")
+    scratch.mkdir()
     outcomes = {"old": 0, "new": 0}
-    for i in range(stops):
+    for r, (moments, sig) in enumerate(stop_plan(seed, full_s, stops, runs, signals)):
         old = snapshot(dest)
         old_written = (read_manifest(dest) or {}).get("written_at", "")
-        after = rng.uniform(0.2, full_s * 1.05) if i % 2 == 0 else rng.uniform(0.7 * full_s, full_s * 1.05)
-        sig = signal.SIGKILL if i % 4 else (signal.SIGINT if i % 8 == 0 else signal.SIGTERM)
-        run_and_stop(args, after, sig)
-        state = state_of(dest, old, old_written)
-        assert state in ("old", "new"), f"stop {i} at {after:.2f} s with {sig!r}: {state}"
-        outcomes[state] += 1
+        seen = run_and_stop(z, args, dest, moments, sig, scratch / f"run{r}", scratch / "log.txt")
+        final = state_of(dest, old, old_written)  # the real stop (or the run's end)
+        assert sig is not None or final == "new", f"run {r}, left to end: {final}"
+        for t, how, copy in seen:
+            signame = signal.Signals(sig).name if how == "stopped" else "SIGKILL"  # frozen: as a SIGKILL leaves it
+            state = state_of(copy, old, old_written) if copy is not None else final
+            assert state in ("old", "new"), f"run {r}, stop at {t:.2f} s ({how}, {signame}): {state}"
+            outcomes[state] += 1
+        if sig is None:  # a run to the end replaced the set, whole (as the fallback below checks)
+            outcomes["new"] += 1
+        shutil.rmtree(scratch / f"run{r}", ignore_errors=True)
         assert (dest / user_file).read_text() == "the user's own notes\n"
         time.sleep(0.01)  # distinct manifest times
     if not outcomes["new"]:
         # The stops fall past the end only as often as a run is not slower than the one measured,
         # which a loaded machine does not promise: a run to the end must then replace the set, whole.
         old, old_written = snapshot(dest), (read_manifest(dest) or {}).get("written_at", "")
-        run_to_end(args)
+        run_to_end(z, args, scratch / "log.txt")
         assert state_of(dest, old, old_written) == "new"
         assert (dest / user_file).read_text() == "the user's own notes\n"
         outcomes["new"] += 1
@@ -124,7 +211,7 @@ def interrupt_many(dest: Path, args: list[str], seed: int, full_s: float, user_f
     return outcomes
 
 
-def test_process_interrupted(tmp_path):
+def test_process_interrupted(tmp_path, zygote):
     from capture.markerset import load_marker_set
     from capture.trajectories import MarkerTrajectories
     from jawcore.paths import data_file
@@ -137,12 +224,13 @@ def test_process_interrupted(tmp_path):
     tables.write_markers(markers, MarkerTrajectories(ms.names, s.time_s, s.positions, rate_hz=100.0))
     dest = tmp_path / "out"
     args = ["process", str(markers), "--out", str(dest)]
-    full = run_to_end(args)
-    outcomes = interrupt_many(dest, args, 1, full)
+    full = run_to_end(zygote, args, tmp_path / "log.txt")
+    outcomes = interrupt_many(zygote, dest, args, 1, full, tmp_path / "scratch")
+    print(f"process: run {full:.2f} s, {N} stops: {outcomes}")
     assert outcomes["old"] and outcomes["new"], outcomes
 
 
-def test_replay_interrupted(tmp_path):
+def test_replay_interrupted(tmp_path, zygote):
     from jawcore.paths import data_file
 
     scenario = tmp_path / "s.toml"
@@ -150,18 +238,20 @@ def test_replay_interrupted(tmp_path):
                                                                                    "duration_s = 1.5"))
     dest = tmp_path / "out"
     args = ["replay", str(scenario), "--out", str(dest)]
-    full = run_to_end(args)
-    outcomes = interrupt_many(dest, args, 2, full)
+    full = run_to_end(zygote, args, tmp_path / "log.txt")
+    outcomes = interrupt_many(zygote, dest, args, 2, full, tmp_path / "scratch")
+    print(f"replay: run {full:.2f} s, {N} stops: {outcomes}")
     assert outcomes["old"] and outcomes["new"], outcomes
 
 
-def test_calibrate_interrupted(tmp_path, rendered_session):
+def test_calibrate_interrupted(tmp_path, rendered_session, zygote):
     session = tmp_path / "S"
     shutil.copytree(rendered_session.folder, session)
     (session / "calibration" / "cameras.toml").unlink(missing_ok=True)
     args = ["calibrate", str(session)]
-    full = run_to_end(args)
-    outcomes = interrupt_many(session / "calibration", args, 3, full)
+    full = run_to_end(zygote, args, tmp_path / "log.txt")
+    outcomes = interrupt_many(zygote, session / "calibration", args, 3, full, tmp_path / "scratch")
+    print(f"calibrate: run {full:.2f} s, {N} stops: {outcomes}")
     assert outcomes["old"] and outcomes["new"], outcomes
 
 
@@ -169,37 +259,46 @@ SUBJECT = """
 subject = "I1"
 seed = 3
 [session]
-duration_s = 1.0
+duration_s = 0.5
 [motion]
-rest_s = 0.5
+rest_s = 0.3
 strokes = ["clench"]
 period_s = 0.5
 [calibration]
-frames = 12
-"""
+frames = 4
+"""  # the smallest session of the same files (videos, board footage, truth): a run costs ~2.5 s of CPU
 
 
-def test_synth_interrupted(tmp_path):
+def test_synth_interrupted(tmp_path, zygote):
     subject = tmp_path / "subject.toml"
     subject.write_text(SUBJECT)
     dest = tmp_path / "S"
     args = ["synth", str(subject), "--out", str(dest), "--overwrite"]
-    full = run_to_end(args)
-    outcomes = interrupt_many(dest, args, 4, full)
+    full = run_to_end(zygote, args, tmp_path / "log.txt")
+    outcomes = interrupt_many(zygote, dest, args, 4, full, tmp_path / "scratch")
+    print(f"synth: run {full:.2f} s, {N} stops: {outcomes}")
     assert outcomes["old"] and outcomes["new"], outcomes
 
 
-#: A demo run costs a minute or more (three subjects rendered, calibrated, processed), so the
-#: suite stops it fewer times than the others; JAWLAB_DEMO_INTERRUPTS=30 runs the issue's 30
-#: (about half an hour). Its sets are the same jawcore.atomic.ResultSet, nested (each process
-#: and the replay commit inside the demo's staging folder).
-DEMO_STOPS = int(os.environ.get("JAWLAB_DEMO_INTERRUPTS", min(N, 4)))
+#: A demo run costs a minute or more (three subjects rendered, calibrated, processed): the
+#: previous set is the demo the suite runs once (tests/pipeline/test_demo.py's, from the wheel,
+#: copied), the moments spread over that run's length, and the 30 stops shared among 3 runs: one
+#: stopped by SIGKILL, one by SIGINT at its last moment, one left to end (its new set checked
+#: whole), all frozen and copied at their other moments. Its sets are the same
+#: jawcore.atomic.ResultSet, nested (each process and the replay commit inside the demo's
+#: staging folder).
+DEMO_STOPS = int(os.environ.get("JAWLAB_DEMO_INTERRUPTS", N))
+DEMO_SIGNALS = (signal.SIGKILL, signal.SIGINT, None)
 
 
-def test_demo_interrupted(tmp_path):
+def test_demo_interrupted(tmp_path_factory, tmp_path, zygote):
+    from tests.pipeline.test_demo import DEMO_SECONDS, demo_output, demo_seconds
+
     dest = tmp_path / "demo"
-    args = ["demo", "--out", str(dest), "--seconds", "2"]  # the same chain on shortened subjects
-    full = run_to_end(args)
-    outcomes = interrupt_many(dest, args, 5, full, stops=DEMO_STOPS)
-    print(f"demo: {DEMO_STOPS} stops: {outcomes}")
+    shutil.copytree(demo_output(tmp_path_factory)[0], dest, symlinks=True)
+    args = ["demo", "--out", str(dest), "--seconds", str(DEMO_SECONDS)]  # the same chain on shortened subjects
+    full = demo_seconds(tmp_path_factory)
+    outcomes = interrupt_many(zygote, dest, args, 5, full, tmp_path / "scratch", stops=DEMO_STOPS,
+                              runs=len(DEMO_SIGNALS), signals=DEMO_SIGNALS)
+    print(f"demo: run {full:.1f} s, {DEMO_STOPS} stops in {len(DEMO_SIGNALS)} runs: {outcomes}")
     assert outcomes["old"] and outcomes["new"], outcomes
