@@ -21,6 +21,7 @@ included); the frozen ones are checked against the same previous set.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import random
@@ -109,7 +110,8 @@ def frozen_copy(pid: int, dest: Path, into: Path) -> Path:
     """`dest` as a SIGKILL at this moment would leave it: the process frozen (SIGSTOP), the
     folder and a previous set moved aside beside it (what `recover` puts back) copied into
     `into`, the process continued. Returns the copy of `dest`."""
-    os.kill(pid, signal.SIGSTOP)
+    with contextlib.suppress(ProcessLookupError):  # (ended meanwhile: the copy is then its end)
+        os.killpg(pid, signal.SIGSTOP)  # the run and any helper it forked (the zygote gives it its own group)
     tasks = Path(f"/proc/{pid}/task")
     for _ in range(2000):  # until every thread has stopped (or the process has ended)
         try:
@@ -126,7 +128,8 @@ def frozen_copy(pid: int, dest: Path, into: Path) -> Path:
             if entry.name.startswith(f".{dest.name}.") and entry.name.endswith(OLD):
                 shutil.copytree(entry, into / entry.name, symlinks=True)
     finally:
-        os.kill(pid, signal.SIGCONT)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(pid, signal.SIGCONT)
     return into / dest.name
 
 
