@@ -64,6 +64,14 @@ def run_to_end(z: Zygote, args: list[str], log: Path) -> float:
     return time.perf_counter() - t0
 
 
+def run_length(z: Zygote, args: list[str], log: Path) -> float:
+    """A run's length to spread the moments over: the second of two runs to the end (the first
+    also writes the numba cache and warms the disk: 2-3x longer, and most moments would fall
+    past the end of the runs that follow)."""
+    run_to_end(z, args, log)
+    return run_to_end(z, args, log)
+
+
 def verify_rrd(path: Path) -> None:
     import subprocess
 
@@ -227,7 +235,7 @@ def test_process_interrupted(tmp_path, zygote):
     tables.write_markers(markers, MarkerTrajectories(ms.names, s.time_s, s.positions, rate_hz=100.0))
     dest = tmp_path / "out"
     args = ["process", str(markers), "--out", str(dest)]
-    full = run_to_end(zygote, args, tmp_path / "log.txt")
+    full = run_length(zygote, args, tmp_path / "log.txt")
     outcomes = interrupt_many(zygote, dest, args, 1, full, tmp_path / "scratch")
     print(f"process: run {full:.2f} s, {N} stops: {outcomes}")
     assert outcomes["old"] and outcomes["new"], outcomes
@@ -241,7 +249,7 @@ def test_replay_interrupted(tmp_path, zygote):
                                                                                    "duration_s = 1.5"))
     dest = tmp_path / "out"
     args = ["replay", str(scenario), "--out", str(dest)]
-    full = run_to_end(zygote, args, tmp_path / "log.txt")
+    full = run_length(zygote, args, tmp_path / "log.txt")
     outcomes = interrupt_many(zygote, dest, args, 2, full, tmp_path / "scratch")
     print(f"replay: run {full:.2f} s, {N} stops: {outcomes}")
     assert outcomes["old"] and outcomes["new"], outcomes
@@ -252,7 +260,7 @@ def test_calibrate_interrupted(tmp_path, rendered_session, zygote):
     shutil.copytree(rendered_session.folder, session)
     (session / "calibration" / "cameras.toml").unlink(missing_ok=True)
     args = ["calibrate", str(session)]
-    full = run_to_end(zygote, args, tmp_path / "log.txt")
+    full = run_length(zygote, args, tmp_path / "log.txt")
     outcomes = interrupt_many(zygote, session / "calibration", args, 3, full, tmp_path / "scratch")
     print(f"calibrate: run {full:.2f} s, {N} stops: {outcomes}")
     assert outcomes["old"] and outcomes["new"], outcomes
@@ -277,7 +285,7 @@ def test_synth_interrupted(tmp_path, zygote):
     subject.write_text(SUBJECT)
     dest = tmp_path / "S"
     args = ["synth", str(subject), "--out", str(dest), "--overwrite"]
-    full = run_to_end(zygote, args, tmp_path / "log.txt")
+    full = run_length(zygote, args, tmp_path / "log.txt")
     outcomes = interrupt_many(zygote, dest, args, 4, full, tmp_path / "scratch")
     print(f"synth: run {full:.2f} s, {N} stops: {outcomes}")
     assert outcomes["old"] and outcomes["new"], outcomes
