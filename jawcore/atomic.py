@@ -35,7 +35,6 @@ import re
 import secrets
 import shutil
 import sys
-import time
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
@@ -169,6 +168,13 @@ def user_os_error(exc: BaseException, where: str | os.PathLike) -> InputError | 
 
 
 # --- sets of files -----------------------------------------------------------------------------
+
+def _now_text() -> str:
+    """The local time as ISO 8601 with microseconds and the UTC offset (2026-12-17T13:52:06.123456+0000)."""
+    from datetime import datetime
+
+    return datetime.now().astimezone().strftime("%Y-%m-%dT%H:%M:%S.%f%z")
+
 
 @contextlib.contextmanager
 def _signals_held() -> Iterator[None]:
@@ -384,7 +390,8 @@ class ResultSet:
         files = sorted(f for f in _files_under(self.root) if f not in (MANIFEST, _PID_FILE))
         if not self.overwrite:
             self._refuse_foreign([f for f in files if not f.endswith("/")])
-        doc = {"command": self.command, "written_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        # to the microsecond: a command that takes under a second can write two sets within one
+        doc = {"command": self.command, "written_at": _now_text(),
                "files": files, **(manifest or {})}
         if "provenance" not in doc and provenance.current() is not None:
             doc["provenance"] = provenance.as_dict()
