@@ -91,29 +91,48 @@ def room_layer(width: int, height: int, look: Look, gain: np.ndarray, rng: np.ra
 
 
 def face_layer(camera: Camera, centre_w: np.ndarray, axes_R: np.ndarray, axes: np.ndarray, look: Look,
-               gain: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """The skin of the face (an ellipsoid, shaded by the camera's ring light), (H, W) uint8, 0 off the face.
+               gain: np.ndarray, rng: np.random.Generator, rays: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The skin of the face, an ellipsoid lit by the camera's ring light: (skin (H, W) uint8,
+    0 off the face; cover (H, W) uint8, 255 where the face hides the room behind it).
 
-    centre_w (3,) world; axes_R (3, 3) columns = the ellipsoid's axes in the world; axes (3,) semi-axes m.
+    centre_w (3,) world; axes_R (3, 3) columns = the ellipsoid's axes in the world; axes (3,)
+    semi-axes m; rays: `pixel_rays(camera)` if already computed. Each pixel's ray meets the
+    ellipsoid; the light comes from the camera, so the skin there is skin_dn x its texture
+    x the lens and lighting gain x cos(angle between its normal and the ray) (Lambert) x
+    (d_near / d)^2 (inverse square, d_near the face's nearest point), as a marker's light
+    falls with its distance: the skin beside a marker seen at a grazing angle is dimmer, as
+    the marker seen there is.
     """
-    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 120), np.linspace(0.05, np.pi - 0.05, 60))
-    unit = np.stack([np.sin(v) * np.cos(u), np.sin(v) * np.sin(u), np.cos(v)], axis=-1).reshape(-1, 3)
-    pts = centre_w + (unit * axes) @ axes_R.T
-    normals = (unit / axes) @ axes_R.T
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    to_cam = camera.center - pts
-    to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
-    facing = (normals * to_cam).sum(1) > 0
-    px = camera.project(pts[facing])
-    px = px[np.all(np.isfinite(px), axis=1)]
-    layer = np.zeros((camera.height, camera.width), np.float32)
-    if len(px) >= 3:
-        hull = cv2.convexHull(np.round(px * 4).astype(np.int32))
-        cv2.fillConvexPoly(layer, hull, 1.0, lineType=cv2.LINE_AA, shift=2)
-        layer = cv2.GaussianBlur(layer, (0, 0), 12)
+    if rays is None:
+        rays = pixel_rays(camera)
+    d = np.concatenate([rays, np.ones(rays.shape[:2] + (1,), np.float32)], axis=-1)   # camera frame
+    d_face = d @ (camera.R @ axes_R / axes).astype(np.float32)          # ray directions, unit-sphere frame
+    o = ((axes_R.T @ (camera.center - centre_w)) / axes).astype(np.float32)
+    a = np.einsum("hwi,hwi->hw", d_face, d_face)
+    b = d_face @ o
+    disc = b * b - a * (o @ o - 1)
+    hit = disc > 0
+    s = np.where(hit, (-b - np.sqrt(np.maximum(disc, 0))) / a, 0)         # nearest crossing, in units of d
+    unit = o + s[..., None] * d_face                                      # the hit on the unit sphere
+    normal = unit @ (axes_R / axes).T.astype(np.float32)                  # world normal (unnormalised)
+    ray_w = d @ camera.R.astype(np.float32)                               # world ray directions
+    cos = -np.einsum("hwi,hwi->hw", normal, ray_w) / (np.linalg.norm(normal, axis=-1) * np.linalg.norm(ray_w, axis=-1))
+    dist = s * np.linalg.norm(ray_w, axis=-1)
+    hit &= (s > 0) & (cos > 0)
+    if not hit.any():
+        return np.zeros(rays.shape[:2], np.uint8), np.zeros(rays.shape[:2], np.uint8)
+    light = np.where(hit, cos * (dist[hit].min() / np.where(hit, dist, 1)) ** 2, 0).astype(np.float32)
+    cover = cv2.GaussianBlur(hit.astype(np.float32), (0, 0), 0.7)        # an anti-aliased outline
     texture = cv2.resize(rng.uniform(0.85, 1.15, (24, 40)).astype(np.float32), (camera.width, camera.height),
                          interpolation=cv2.INTER_CUBIC)
-    return np.clip(look.skin_dn * layer * texture * gain, 0, 255).astype(np.uint8)
+    skin = np.clip(look.skin_dn * light * cover * texture * gain, 0, 255).astype(np.uint8)
+    return skin, np.clip(np.rint(cover * 255), 0, 255).astype(np.uint8)
+
+
+def over_room(room: np.ndarray, skin: np.ndarray, cover: np.ndarray) -> np.ndarray:
+    """The face in front of the room: room x (1 - cover / 255) + skin, uint8 (H, W) each, in two OpenCV passes."""
+    return cv2.add(cv2.multiply(room, cv2.bitwise_not(cover), scale=1 / 255), skin)
 
 
 def distortion_jacobian(camera: Camera, xn: np.ndarray, step: float = 1e-6) -> np.ndarray:

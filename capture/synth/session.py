@@ -30,7 +30,7 @@ from ..video import VideoWriter
 from . import motion as mo
 from .face import Face, digitise_markers, ellipsoid_normals, marker_world, place_markers
 from .render import (NoiseSource, compose, draw_board, draw_cuts, draw_discs, ellipse_shape, face_layer, gain_map,
-                     pixel_rays, room_layer, shift_layer, specular_layer, sphere_discs)
+                     over_room, pixel_rays, room_layer, shift_layer, specular_layer, sphere_discs)
 from .rig import build_rig, move_rig
 from .subject import SubjectSpec
 
@@ -299,7 +299,7 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
                rng.uniform(150, 250, n), look, rng)
     spurious += [[c, 0, F - 1, *p, *q] for p, q in zip(xy, ab)]
     # glints of a few frames near the face (moist lips, teeth, skin)
-    skin = face_layer(cam, plan.face_centre_w[0], plan.head_R0, truth.face.axes, look, gain, rng)
+    skin, cover = face_layer(cam, plan.face_centre_w[0], plan.head_R0, truth.face.axes, look, gain, rng)
     spot = plan.head_R0 @ (spec.specular_at_m - truth.face.centre) + plan.face_centre_w[0]
     shine = specular_layer(cam, spot, plan.head_R0 @ ellipsoid_normals(spec.specular_at_m, truth.face.centre,
                                                                        truth.face.axes), look, gain)
@@ -333,7 +333,8 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
             cut_level[m] = entry.level_dn
     with VideoWriter(path, spec.rate_hz, cam.width, cam.height, spec.codec) as writer:
         for i in range(F):
-            base = cv2.add(static, shift_layer(skin, shift[i])) if np.all(np.isfinite(shift[i])) else static
+            base = (over_room(static, shift_layer(skin, shift[i]), shift_layer(cover, shift[i]))
+                    if np.all(np.isfinite(shift[i])) else static)
             frame = compose(base, noise.frame())
             glint = (t_start <= i) & (i <= t_stop)
             if glint.any():
