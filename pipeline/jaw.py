@@ -176,6 +176,13 @@ def body_templates(positions: np.ndarray, marker_set: MarkerSet, rest: np.ndarra
     )
 
 
+def fit_weights(confidence: np.ndarray, seen: np.ndarray, filled_weight: float) -> np.ndarray:
+    """Each sample's weight in the body fits, (F, M): its capture confidence (F, M) in [0, 1]
+    where seen (F, M) bool, `filled_weight` where a gap was filled (NaN samples weigh nothing
+    in the fit whatever their weight)."""
+    return np.where(seen, np.nan_to_num(np.asarray(confidence, dtype=float)), filled_weight)
+
+
 def body_poses(positions: np.ndarray, marker_set: MarkerSet, templates: BodyTemplates,
                weights: np.ndarray | None = None, max_residual_m: float = np.inf) -> BodyPoses:
     """Fit {H} and {M} to their markers in every frame (batched Kabsch).

@@ -289,7 +289,8 @@ def run_stages(loaded: LoadedInput, config: ProcessingConfig,
                             config.max_edge_jump_mm * 1e-3, config.max_donor_residual_mm * 1e-3, rate_hz=rate)
 
     stage(f"{source}: fitting skull and mandible")
-    poses = jaw.body_poses(filled.positions, marker_set, templates, max_residual_m=max_residual)
+    weights = jaw.fit_weights(markers.confidence, filled.source == gaps.SEEN, config.filled_weight)
+    poses = jaw.body_poses(filled.positions, marker_set, templates, weights, max_residual_m=max_residual)
     R, t = jaw.relative_transform(poses)
     pose_raw = jaw.jaw_pose(R, t, templates.reference_point)
     missing = jaw.missing_stretches(pose_raw, time_s)

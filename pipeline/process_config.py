@@ -52,6 +52,7 @@ class ProcessingConfig:
     max_edge_jump_mm: float
     max_donor_residual_mm: float
     max_fit_residual_mm: float
+    filled_weight: float
     filter_method: str
     window_samples: int
     paper_window_samples: int
@@ -112,6 +113,7 @@ def config_from_document(doc: Mapping, source: str | Path, layers: Sequence[str]
         max_edge_jump_mm=gaps.number("max_edge_jump_mm", low=0, low_open=True),
         max_donor_residual_mm=gaps.number("max_donor_residual_mm", low=0, low_open=True),
         max_fit_residual_mm=bodies.number("max_fit_residual_mm", low=0, low_open=True),
+        filled_weight=bodies.number("filled_weight", low=0, low_open=True, high=1),
         filter_method=filt.string("method", choices=("moving_average", "butterworth")),
         window_samples=filt.integer("window_samples", low=1),
         paper_window_samples=filt.integer("paper_window_samples", low=1),
