@@ -95,6 +95,8 @@ def write_outputs(result, folder: Path) -> list[Path]:
         "events": json.dumps([[e.label, e.time_s] for e in loaded.events]),
         "ignored_markers": json.dumps(list(loaded.ignored)),
         "gaps": json.dumps(fill.summary()),
+        # a session's: per marker and camera, the frames whose view was down-weighted or dropped, and why
+        "views": json.dumps(loaded.reconstruction.report_lines() if loaded.reconstruction is not None else []),
         "dropped": json.dumps({n: int(c) for n, c in zip(loaded.marker_set.names, dropped.sum(axis=0)) if c}),
         "note": "positions as reconstructed or read (NaN where not seen); the jaw pose used them after "
                 "dropping those at odds with their body's shape ('dropped', frames per marker) and filling gaps",

@@ -269,6 +269,9 @@ def _process_section(page: _Page, out: ProcessOutput) -> None:
     items = [f"gaps: {g}" for g in gaps] + [f"no jaw pose from {a:.3f} to {b:.3f} s ({n} frames)" for a, b, n in missing]
     page.add("<ul>" + "".join(f"<li>{_esc(i)}</li>" for i in items) + "</ul>" if items
              else '<p class="note">No gaps; a jaw pose in every frame.</p>')
+    views = _json(out.markers_meta, "views", [])   # a session's: how each view of each marker was weighed
+    if views:
+        page.add("<h3>Views down-weighted or dropped</h3><pre>" + _esc("\n".join(views)) + "</pre>")
 
 
 def _replay_sections(page: _Page, runs: list[ReplayOutput]) -> None:

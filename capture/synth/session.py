@@ -295,7 +295,8 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
     xy = rng.uniform([10, 10], [cam.width - 10, cam.height - 10], (n, 2))
     a = rng.uniform(1.0, 6.0, n)
     ab = np.stack([a, a / rng.uniform(1.0, 4.0, n)], -1)
-    draw_discs(static, xy[:, None], ellipse_shape(ab, rng.uniform(0, np.pi, n)), ab.min(1),
+    specks = np.zeros_like(static)   # in front of the face as of the room (a glasses rim, jewellery)
+    draw_discs(specks, xy[:, None], ellipse_shape(ab, rng.uniform(0, np.pi, n)), ab.min(1),
                rng.uniform(150, 250, n), look, rng)
     spurious += [[c, 0, F - 1, *p, *q] for p, q in zip(xy, ab)]
     # glints of a few frames near the face (moist lips, teeth, skin)
@@ -335,6 +336,7 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
         for i in range(F):
             base = (over_room(static, shift_layer(skin, shift[i]), shift_layer(cover, shift[i]))
                     if np.all(np.isfinite(shift[i])) else static)
+            base = cv2.max(base, specks)
             frame = compose(base, noise.frame())
             glint = (t_start <= i) & (i <= t_stop)
             if glint.any():

@@ -1,6 +1,6 @@
 """Twenty rendered subjects of varied skin, placement, camera layout and occlusion (issue 16).
 
-    .venv/bin/python -m tests.capture.subjects_study [FOLDER] [--subjects N] [--first K]
+    .venv/bin/python -m tests.capture.subjects_study [FOLDER] [--subjects N] [--first K] [--reuse]
 
 Subject k (0-19) is drawn from k alone (the same twenty every run): skin from dark to light
 (SKIN), a saturating camera on some, a specular forehead on some, its own seed
@@ -11,10 +11,17 @@ is rendered, reconstructed with the rig's true cameras (the capture step alone: 
 is held by its own tests) and put through pipeline's stages as `jawlab process` runs them.
 
 Per subject it prints the raw jaw pose's RMS error per DOF against the truth, the frames
-without a pose, the worst marker's 3D RMS error, and the labels found wrong: a labelled
-detection more than 3 px from where the marker truly is in that view (a disc is 8-18 px
-across: another blob). Then the worst subject's figures. docs/capture.md gives them.
-(A tool, not a test: about 15 s of CPU per subject.)
+without a pose (and how many of them had a marker that no camera saw: occluders in every view
+that sees it; a body of three markers has no pose there, and gap filling leaves gaps longer
+than [gaps] max_interpolated_s open), the worst marker's 3D RMS error, the labels found wrong
+(a labelled detection more than 3 px from where the marker truly is in that view: a disc is
+8-18 px across, so another blob), and the skin about the markers (their rings' upper
+quartile) with the lowest contrast. A subject is within when its pose is within 0.2 mm /
+0.1 deg RMS and it has a pose in every frame where some camera saw each marker. Then the
+worst subject's figures. docs/capture.md gives them.
+`--reuse`: a subject already rendered in FOLDER from the same file is not rendered again (after
+a change to the capture or the processing, not to the virtual rig). (A tool, not a test: about
+15 s of CPU per subject.)
 """
 
 from __future__ import annotations
@@ -25,12 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
-# The renderer's skin level before its gradient and vignetting (data/synth.toml [render]):
-# lit, the skin about the markers stays within the 220 levels of issue 16's cases. Beyond
-# (a first draw: base 220; 190 with a 60-level highlight; 150 at gain 1.25) it reached
-# 230-252 about the markers, brighter than the 240-level markers themselves, and the videos
-# were refused with one line ("the marker set ... was never found").
-SKIN = (40.0, 70.0, 100.0, 130.0, 160.0, 190.0)
+# The renderer's skin level (data/synth.toml [render] skin_dn: the face where it faces the
+# camera at its nearest point; the ring light's Lambert and inverse-square fall-off, the
+# lens's vignetting and the skin's texture make the skin about the markers 0.45-0.95 of it).
+# On the lightest, the skin about a forehead marker reaches 200-230 grey levels (each
+# subject's line states the range its markers' rings saw), as issue 16's brightest camera.
+SKIN = (40.0, 80.0, 120.0, 170.0, 220.0, 260.0)
 LAYOUTS = {
     2: '[rig]\ncameras = ["left", "right"]\nazimuth_deg = [8.0, -15.0]\nelevation_deg = [12.0, -6.0]\n'
        'focal_px = [1395.0, 1408.0]\nprincipal_offset_px = [[-3.0, 4.0], [5.0, -2.0]]\n'
@@ -72,7 +79,7 @@ def subject(k: int) -> tuple[str, str]:
     return text, what
 
 
-def measure(root: Path, k: int) -> dict:
+def measure(root: Path, k: int, reuse: bool = False) -> dict:
     from capture.reconstruct import reconstruct_views
     from jawcore.errors import InputError
     from pipeline.inputs import in_memory
@@ -82,9 +89,17 @@ def measure(root: Path, k: int) -> dict:
     from pipeline.synth_session import synthesize
 
     text, what = subject(k)
-    (root / f"R{k:02d}.toml").write_text(text)
-    folder = root / f"R{k:02d}"
-    truth = synthesize(root / f"R{k:02d}.toml", folder, overwrite=True)
+    spec_file, folder = root / f"R{k:02d}.toml", root / f"R{k:02d}"
+    if reuse and spec_file.exists() and spec_file.read_text() == text and (folder / ".jawlab-set.json").exists():
+        from capture.markerset import load_marker_set
+        from capture.synth.session import plan_session
+        from pipeline.synth_session import load_subject
+
+        spec, ms_path = load_subject(spec_file)
+        truth = plan_session(spec, load_marker_set(ms_path)).truth     # what the rendering drew
+    else:
+        spec_file.write_text(text)
+        truth = synthesize(spec_file, folder, overwrite=True)
     session = load_session(folder)
     try:
         views = reconstruct_views(session.videos, truth.rig, session.marker_set)
@@ -95,7 +110,11 @@ def measure(root: Path, k: int) -> dict:
     wrong = int((found & ~(off <= WRONG_PX)).sum())
     error = np.linalg.norm(views.trajectories.positions - truth.markers.positions, axis=-1) * 1e3
     marker_rms = np.sqrt(np.nanmean(error ** 2, axis=0))
-    out = {"k": k, "what": what, "wrong_labels": wrong, "labels": int(found.sum()),
+    from capture.detect import FIELDS
+    rows = views.detections[found]
+    skin = np.percentile(rows[:, FIELDS.index("bg")], [50, 99])
+    low = np.percentile(rows[:, FIELDS.index("contrast")], 1)
+    out = {"k": k, "what": what, "wrong_labels": wrong, "labels": int(found.sum()), "skin": skin, "low_contrast": low,
            "worst_marker": views.trajectories.names[int(np.nanargmax(marker_rms))], "worst_marker_mm": float(np.nanmax(marker_rms))}
     config = load_processing_config()
     try:
@@ -106,34 +125,38 @@ def measure(root: Path, k: int) -> dict:
     pose = result.jaw.pose_raw
     ok = np.isfinite(pose).all(axis=1)
     rms = np.sqrt(np.mean((pose[ok] - truth.jaw_pose[ok]) ** 2, axis=0))
+    unseen = ~truth.visible.any(axis=1).all(axis=1)      # a marker no camera sees in that frame
     return out | {"pose_mm": rms[:3] * 1e3, "pose_deg": np.degrees(rms[3:]), "no_pose": int((~ok).sum()),
-                  "frames": int(ok.size)}
+                  "no_pose_seen": int((~ok & ~unseen).sum()), "frames": int(ok.size)}
 
 
 def line(r: dict) -> str:
     head = f"R{r['k']:02d} ({r['what']}): "
     tail = (f"; labels wrong {r['wrong_labels']} of {r['labels']}; worst marker {r['worst_marker']} "
-            f"{r['worst_marker_mm']:.3f} mm RMS") if r["labels"] else ""
+            f"{r['worst_marker_mm']:.3f} mm RMS; skin about the labelled markers median {r['skin'][0]:.0f}, "
+            f"99th percentile {r['skin'][1]:.0f}; contrast 1st percentile {r['low_contrast']:.0f}") if r["labels"] else ""
     if "refused" in r:
         return head + f"refused: {r['refused']}" + tail
     return (head + f"pose RMS x y z {np.round(r['pose_mm'], 3).tolist()} mm, rx ry rz "
-            f"{np.round(r['pose_deg'], 3).tolist()} deg, {r['no_pose']} of {r['frames']} frames without" + tail)
+            f"{np.round(r['pose_deg'], 3).tolist()} deg, {r['no_pose']} of {r['frames']} frames without "
+            f"({r['no_pose'] - r['no_pose_seen']} with a marker no camera saw)" + tail)
 
 
 def main(argv: list[str]) -> int:
     n = int(argv[argv.index("--subjects") + 1]) if "--subjects" in argv else 20
     first = int(argv[argv.index("--first") + 1]) if "--first" in argv else 0
-    folders = [a for i, a in enumerate(argv) if not a.startswith("--") and (i == 0 or not argv[i - 1].startswith("--"))]
+    folders = [a for i, a in enumerate(argv) if not a.startswith("--") and (i == 0 or argv[i - 1] not in ("--subjects", "--first"))]
     root = Path(folders[0]) if folders else Path(tempfile.mkdtemp(prefix="subjects_study-"))
     root.mkdir(parents=True, exist_ok=True)
     results = []
     for k in range(first, n):
-        results.append(measure(root, k))
+        results.append(measure(root, k, "--reuse" in argv))
         print(line(results[-1]), flush=True)
     posed = [r for r in results if "refused" not in r]
-    within = [r for r in posed if r["pose_mm"].max() <= 0.2 and r["pose_deg"].max() <= 0.1 and r["no_pose"] == 0]
+    within = [r for r in posed if r["pose_mm"].max() <= 0.2 and r["pose_deg"].max() <= 0.1 and r["no_pose_seen"] == 0]
     n = len(results)
-    print(f"{len(within)} of {n} within 0.2 mm / 0.1 deg RMS with a pose in every frame; "
+    print(f"{len(within)} of {n} within 0.2 mm / 0.1 deg RMS with a pose in every frame where some camera saw each "
+          f"marker ({sum(r['no_pose'] == 0 for r in within)} of them in every frame); "
           f"{sum(r['wrong_labels'] > 0 for r in results)} with a label wrong; {n - len(posed)} refused")
     if posed:
         worst = max(posed, key=lambda r: max(r["pose_mm"].max() / 0.2, r["pose_deg"].max() / 0.1))

@@ -11,6 +11,10 @@ unhidden case, and the jaw pose within 0.2 mm / 0.1 deg RMS.
 
 from __future__ import annotations
 
+import html
+import re
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -51,7 +55,10 @@ def _measured(folder, truth):
     pose = result.jaw.pose_raw
     ok = np.isfinite(pose).all(axis=1)
     rms = np.sqrt(np.mean((pose[ok] - truth.jaw_pose[ok]) ** 2, axis=0))
-    return views, np.sqrt(np.nanmean(error ** 2, axis=0)), np.r_[rms[:3] * 1e3, np.degrees(rms[3:])], int((~ok).sum())
+    # as `jawlab process` has it from a session folder: with the reconstruction's views
+    result = replace(result, input=replace(result.input, reconstruction=views))
+    return (views, np.sqrt(np.nanmean(error ** 2, axis=0)), np.r_[rms[:3] * 1e3, np.degrees(rms[3:])],
+            int((~ok).sum()), result)
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +74,7 @@ def cut_and_unhidden(tmp_path_factory, rendered_session):
 
 
 def test_a_marker_partly_hidden_in_one_view_costs_at_most_50_um(cut_and_unhidden):
-    (views, cut_rms, _, _), (_, unhidden_rms, _, _), truth = cut_and_unhidden
+    (views, cut_rms, *_), (_, unhidden_rms, *_), truth = cut_and_unhidden
     names = list(views.trajectories.names)
     for name in ("forehead_left", "chin"):
         m = names.index(name)
@@ -81,6 +88,25 @@ def test_a_marker_partly_hidden_in_one_view_costs_at_most_50_um(cut_and_unhidden
 
 
 def test_the_jaw_pose_stays_within_the_target(cut_and_unhidden):
-    (_, _, pose_rms, no_pose), _, _ = cut_and_unhidden
+    (_, _, pose_rms, no_pose, _), _, _ = cut_and_unhidden
     assert no_pose == 0
     assert (pose_rms[:3] <= 0.2).all() and (pose_rms[3:] <= 0.1).all(), pose_rms
+
+
+def test_the_report_and_the_recording_say_how_often_each_view_was_dropped_and_why(cut_and_unhidden, tmp_path):
+    # issue 16, item 6: per marker and camera, the frames whose view was down-weighted or
+    # dropped and why, in the printed report, process.rrd's report panel and report.html
+    from pipeline.process_report import report_lines, write_outputs
+    from pipeline.report import REPORT_FILE, report
+    from pipeline.rerun_log.session import report_markdown
+
+    (views, _, _, _, result), _, truth = cut_and_unhidden
+    lines = report_lines(result)
+    line = next(x.strip() for x in lines if x.strip().startswith("forehead_left in cam1:"))
+    dropped = int(re.search(r"dropped: inconsistent (\d+)", line).group(1))
+    cut = int((truth.cut[:, views.camera_names.index("cam1"), views.trajectories.names.index("forehead_left")] > 0).sum())
+    assert 0.9 * cut <= dropped <= cut, (line, cut)        # the truth: how many frames the edge cut it
+    assert line in report_markdown(result, None, lines)   # process.rrd's report panel
+    write_outputs(result, tmp_path / "recording")
+    report(tmp_path, tmp_path / "report")
+    assert html.escape(line) in (tmp_path / "report" / REPORT_FILE).read_text()
