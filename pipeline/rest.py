@@ -58,7 +58,7 @@ def moving_frames_allowed(n_frames: int) -> int:
 
 def not_seen_at_rest(positions: np.ndarray, rest: np.ndarray, names: Sequence[str]) -> list[str]:
     """The names (of `names`, the M markers') of the markers (F, M, 3) never seen in the frames `rest` (F,)."""
-    seen = ~np.isnan(np.asarray(positions, dtype=float)[np.asarray(rest, dtype=bool)]).any(axis=-1).any(axis=0)
+    seen = (~np.isnan(np.asarray(positions, dtype=float)[np.asarray(rest, dtype=bool)]).any(axis=-1)).any(axis=0)
     return [n for n, s in zip(names, seen) if not s]
 
 

@@ -8,6 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from jawcore.errors import InputError
 from pipeline import jaw
+from pipeline.rest import not_seen_at_rest
 from tests.pipeline import synthetic
 
 
@@ -87,6 +88,16 @@ def test_bad_marker_input_is_one_clear_error(marker_set):
     s.positions[:200, 4] = np.nan
     with pytest.raises(InputError, match="jaw_left not seen in the rest segment"):
         jaw.body_templates(s.positions, marker_set, jaw.rest_mask(s.time_s, 0, 0.45), "x")
+
+
+def test_a_marker_missing_in_some_rest_frames_is_seen_at_rest(marker_set):
+    # seen in most of the rest segment, lost in a few of its frames (an occluder): not "never seen"
+    s = synthetic.make(marker_set, seconds=2)
+    s.positions[10:13, 4] = np.nan
+    rest = jaw.rest_mask(s.time_s, 0, 0.45)
+    assert not_seen_at_rest(s.positions, rest, marker_set.names) == []
+    templates = jaw.body_templates(s.positions, marker_set, rest, "x")
+    assert np.isfinite(templates.mandible).all()
 
 
 def test_a_wrong_label_is_dropped_not_fitted(marker_set):
