@@ -280,8 +280,20 @@ def plan_session(spec: SubjectSpec, marker_set: MarkerSet) -> SessionPlan:
                  hR[mid][0], bR_w, bt_w, streams[6:6 + C])
 
 
-def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable | None) -> list[list[float]]:
-    """Render and encode camera c's face video; returns the reflections drawn (truth rows)."""
+def _box(mask: np.ndarray, margin_px: float) -> tuple[slice, slice]:
+    """(rows, columns) slices of the bounding box of `mask` (H, W), `margin_px` wider each side (in the image)."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return slice(0, 0), slice(0, 0)
+    m = int(np.ceil(margin_px))
+    return (slice(max(rows[0] - m, 0), min(rows[-1] + m + 1, mask.shape[0])),
+            slice(max(cols[0] - m, 0), min(cols[-1] + m + 1, mask.shape[1])))
+
+
+def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable | None,
+                      rays: np.ndarray | None = None) -> list[list[float]]:
+    """Render and encode camera c's face video; returns the reflections drawn (truth rows).
+    rays: the camera's `pixel_rays`, if already computed."""
     spec, truth, look = plan.spec, plan.truth, plan.spec.look
     cam = truth.rig[c]
     rng = plan.rngs[c]
@@ -300,7 +312,7 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
                rng.uniform(150, 250, n), look, rng)
     spurious += [[c, 0, F - 1, *p, *q] for p, q in zip(xy, ab)]
     # glints of a few frames near the face (moist lips, teeth, skin)
-    skin, cover = face_layer(cam, plan.face_centre_w[0], plan.head_R0, truth.face.axes, look, gain, rng)
+    skin, cover = face_layer(cam, plan.face_centre_w[0], plan.head_R0, truth.face.axes, look, gain, rng, rays)
     spot = plan.head_R0 @ (spec.specular_at_m - truth.face.centre) + plan.face_centre_w[0]
     shine = specular_layer(cam, spot, plan.head_R0 @ ellipsoid_normals(spec.specular_at_m, truth.face.centre,
                                                                        truth.face.axes), look, gain)
@@ -308,6 +320,7 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
         skin = np.clip(skin + shine, 0, 255).astype(np.uint8)
     centre_px = cam.project(plan.face_centre_w)
     shift = centre_px - centre_px[0]
+    face_box = _box(cover > 0, np.nanmax(np.abs(shift), initial=0.0) + 2)
     n = spec.transient_reflections
     box_lo = np.maximum(np.nanmin(centre_px, 0) - 150, 10)
     box_hi = np.minimum(np.nanmax(centre_px, 0) + 150, [cam.width - 10, cam.height - 10])
@@ -334,8 +347,10 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
             cut_level[m] = entry.level_dn
     with VideoWriter(path, spec.rate_hz, cam.width, cam.height, spec.codec) as writer:
         for i in range(F):
-            base = (over_room(static, shift_layer(skin, shift[i]), shift_layer(cover, shift[i]))
-                    if np.all(np.isfinite(shift[i])) else static)
+            base = static.copy()
+            if np.all(np.isfinite(shift[i])):   # the face moves within its box: composite there only
+                base[face_box] = over_room(static[face_box], shift_layer(skin[face_box], shift[i]),
+                                           shift_layer(cover[face_box], shift[i]))
             base = cv2.max(base, specks)
             frame = compose(base, noise.frame())
             glint = (t_start <= i) & (i <= t_stop)
@@ -359,14 +374,15 @@ def render_face_video(plan: SessionPlan, c: int, path: Path, progress: Callable 
     return spurious
 
 
-def render_board_video(plan: SessionPlan, c: int, path: Path, progress: Callable | None) -> None:
+def render_board_video(plan: SessionPlan, c: int, path: Path, progress: Callable | None,
+                       rays: np.ndarray | None = None) -> None:
     spec, look = plan.spec, plan.spec.look
     cam = plan.truth.rig[c]
     rng = plan.rngs[c]
     gain = gain_map(cam.width, cam.height, look.vignetting, look.gradient)
     noise = NoiseSource(cam.width, cam.height, look.read_noise_dn, rng)
     room = room_layer(cam.width, cam.height, look, gain, rng)
-    rays = pixel_rays(cam)
+    rays = pixel_rays(cam) if rays is None else rays
     with VideoWriter(path, spec.calibration_rate_hz, cam.width, cam.height, spec.codec) as writer:
         for k in range(spec.calibration_frames):
             img = room.copy()
@@ -387,7 +403,8 @@ def render_session(spec: SubjectSpec, marker_set: MarkerSet, folder: str | Path,
     (folder / "calibration").mkdir(parents=True, exist_ok=True)
     spurious = []
     for c, cam in enumerate(plan.truth.rig):
-        spurious += render_face_video(plan, c, folder / "videos" / f"{cam.name}.mp4", progress)
-        render_board_video(plan, c, folder / "calibration" / f"{cam.name}.mp4", progress)
+        rays = pixel_rays(cam)   # each pixel's ray: the face's and the board's
+        spurious += render_face_video(plan, c, folder / "videos" / f"{cam.name}.mp4", progress, rays)
+        render_board_video(plan, c, folder / "calibration" / f"{cam.name}.mp4", progress, rays)
     plan.truth.spurious = np.array(spurious, float).reshape(-1, 7)
     return plan.truth
