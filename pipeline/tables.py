@@ -31,9 +31,11 @@ from .files import atomic_path, parquet_metadata, read_parquet, write_parquet
 if TYPE_CHECKING:  # pandas is imported where a table is built or read: `jawlab replay` writes without it
     import pandas as pd
 
-MARKER_COLUMNS = ("frame", "time_s", "marker", "x_m", "y_m", "z_m", "reproj_px", "n_views")
+MARKER_COLUMNS = ("frame", "time_s", "marker", "x_m", "y_m", "z_m", "reproj_px", "n_views", "confidence")
 MARKER_UNITS = {"frame": "1", "time_s": "s", "marker": "1", "x_m": "m", "y_m": "m", "z_m": "m",
-                "reproj_px": "px", "n_views": "1"}
+                "reproj_px": "px", "n_views": "1", "confidence": "1"}
+#: A markers table needs these; one without `confidence` (written before it was kept) has 1 where seen.
+MARKER_REQUIRED = MARKER_COLUMNS[:-1]
 #: A pose's six DOF in the order of its (N, 6) arrays: translations (m; mm in tables), then
 #: rotations (rad; degrees in tables).
 DOF = ("x", "y", "z", "rx", "ry", "rz")
@@ -66,16 +68,18 @@ def markers_to_frame(markers: MarkerTrajectories) -> pd.DataFrame:
         "z_m": markers.positions[..., 2].ravel(),
         "reproj_px": np.asarray(markers.reproj_px, dtype=float).ravel(),
         "n_views": np.asarray(markers.n_views).astype(np.int64).ravel(),
+        "confidence": np.asarray(markers.confidence, dtype=float).ravel(),
     })
 
 
 def markers_from_frame(table: pd.DataFrame, source: str = "markers table") -> MarkerTrajectories:
     """The long markers table -> MarkerTrajectories (markers in order of first appearance)."""
     import pandas as pd
-    absent = [c for c in MARKER_COLUMNS if c not in table.columns]
+    absent = [c for c in MARKER_REQUIRED if c not in table.columns]
     if absent:
         raise InputError(f"{source}: missing columns {', '.join(absent)}")
-    for column in ("frame", "time_s", "x_m", "y_m", "z_m", "reproj_px", "n_views"):
+    kept = "confidence" in table.columns
+    for column in ("frame", "time_s", "x_m", "y_m", "z_m", "reproj_px", "n_views") + (("confidence",) if kept else ()):
         if not pd.api.types.is_numeric_dtype(table[column]):
             raise InputError(f"{source}: column {column} holds {table[column].dtype} values, not numbers")
     names = tuple(pd.unique(table["marker"]).tolist())
@@ -95,7 +99,11 @@ def markers_from_frame(table: pd.DataFrame, source: str = "markers table") -> Ma
     views[fi, mi] = table["n_views"].to_numpy()
     time_s = np.full(n_frames, np.nan)
     time_s[fi] = table["time_s"].to_numpy(dtype=float)
-    return MarkerTrajectories(names, time_s, positions, reproj, views)
+    confidence = None
+    if kept:
+        confidence = np.zeros((n_frames, n_markers))
+        confidence[fi, mi] = table["confidence"].to_numpy(dtype=float)
+    return MarkerTrajectories(names, time_s, positions, reproj, views, confidence=confidence)
 
 
 def write_markers(path: str | os.PathLike, markers: MarkerTrajectories,
@@ -106,8 +114,8 @@ def write_markers(path: str | os.PathLike, markers: MarkerTrajectories,
 
 def read_markers(path: str | os.PathLike) -> MarkerTrajectories:
     """markers.parquet -> MarkerTrajectories: positions (F, M, 3) m (NaN where not seen), time_s (F,) s,
-    reproj_px (F, M) px, n_views (F, M), the file's rate_hz."""
-    table = read_parquet(path, MARKER_COLUMNS)
+    reproj_px (F, M) px, n_views (F, M), confidence (F, M) (a file without it: 1 where seen), the file's rate_hz."""
+    table = read_parquet(path, MARKER_REQUIRED)
     markers = markers_from_frame(table, str(path))
     rate = parquet_metadata(path).get("rate_hz")
     if rate:

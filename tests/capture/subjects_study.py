@@ -11,13 +11,14 @@ is rendered, reconstructed with the rig's true cameras (the capture step alone: 
 is held by its own tests) and put through pipeline's stages as `jawlab process` runs them.
 
 Per subject it prints the raw jaw pose's RMS error per DOF against the truth, the frames
-without a pose (and how many of them had a marker that no camera saw: occluders in every view
-that sees it; a body of three markers has no pose there, and gap filling leaves gaps longer
-than [gaps] max_interpolated_s open), the worst marker's 3D RMS error, the labels found wrong
+without a pose (and how many of them had a marker that no camera saw, occluders in every view
+that sees it, or that one camera only saw: a body of three markers almost on a line, as the
+forehead's, cannot place it along that view's ray, and gap filling leaves gaps longer than
+[gaps] max_interpolated_s open), the worst marker's 3D RMS error, the labels found wrong
 (a labelled detection more than 3 px from where the marker truly is in that view: a disc is
 8-18 px across, so another blob), and the skin about the markers (their rings' upper
 quartile) with the lowest contrast. A subject is within when its pose is within 0.2 mm /
-0.1 deg RMS and it has a pose in every frame where some camera saw each marker. Then the
+0.1 deg RMS and it has a pose in every frame where two cameras or more saw each marker. Then the
 worst subject's figures. docs/capture.md gives them.
 `--reuse`: a subject already rendered in FOLDER from the same file is not rendered again (after
 a change to the capture or the processing, not to the virtual rig). (A tool, not a test: about
@@ -125,9 +126,10 @@ def measure(root: Path, k: int, reuse: bool = False) -> dict:
     pose = result.jaw.pose_raw
     ok = np.isfinite(pose).all(axis=1)
     rms = np.sqrt(np.mean((pose[ok] - truth.jaw_pose[ok]) ** 2, axis=0))
-    unseen = ~truth.visible.any(axis=1).all(axis=1)      # a marker no camera sees in that frame
+    views = truth.visible.sum(axis=1).min(axis=1)        # the fewest cameras that saw a marker, per frame
     return out | {"pose_mm": rms[:3] * 1e3, "pose_deg": np.degrees(rms[3:]), "no_pose": int((~ok).sum()),
-                  "no_pose_seen": int((~ok & ~unseen).sum()), "frames": int(ok.size)}
+                  "no_pose_unseen": int((~ok & (views == 0)).sum()), "no_pose_one": int((~ok & (views == 1)).sum()),
+                  "frames": int(ok.size)}
 
 
 def line(r: dict) -> str:
@@ -139,7 +141,8 @@ def line(r: dict) -> str:
         return head + f"refused: {r['refused']}" + tail
     return (head + f"pose RMS x y z {np.round(r['pose_mm'], 3).tolist()} mm, rx ry rz "
             f"{np.round(r['pose_deg'], 3).tolist()} deg, {r['no_pose']} of {r['frames']} frames without "
-            f"({r['no_pose'] - r['no_pose_seen']} with a marker no camera saw)" + tail)
+            f"({r['no_pose_unseen']} with a marker no camera saw, {r['no_pose_one']} with one seen by one camera only)"
+            + tail)
 
 
 def main(argv: list[str]) -> int:
@@ -153,10 +156,11 @@ def main(argv: list[str]) -> int:
         results.append(measure(root, k, "--reuse" in argv))
         print(line(results[-1]), flush=True)
     posed = [r for r in results if "refused" not in r]
-    within = [r for r in posed if r["pose_mm"].max() <= 0.2 and r["pose_deg"].max() <= 0.1 and r["no_pose_seen"] == 0]
+    within = [r for r in posed if r["pose_mm"].max() <= 0.2 and r["pose_deg"].max() <= 0.1
+              and r["no_pose"] == r["no_pose_unseen"] + r["no_pose_one"]]
     n = len(results)
-    print(f"{len(within)} of {n} within 0.2 mm / 0.1 deg RMS with a pose in every frame where some camera saw each "
-          f"marker ({sum(r['no_pose'] == 0 for r in within)} of them in every frame); "
+    print(f"{len(within)} of {n} within 0.2 mm / 0.1 deg RMS with a pose in every frame where two or more cameras saw "
+          f"each marker ({sum(r['no_pose'] == 0 for r in within)} of them in every frame); "
           f"{sum(r['wrong_labels'] > 0 for r in results)} with a label wrong; {n - len(posed)} refused")
     if posed:
         worst = max(posed, key=lambda r: max(r["pose_mm"].max() / 0.2, r["pose_deg"].max() / 0.1))

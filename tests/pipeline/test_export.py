@@ -108,7 +108,11 @@ def test_exported_markers_processed_again_give_the_same_jaw_pose(processed, name
     path = processed / "export" / name
     markers = read_trc(path).markers if name.endswith(".trc") else read_c3d(path)
     pose_raw = _process_again(markers, processed)
-    _, original = tables.read_jaw_pose(processed / "jaw_pose_raw.parquet")
+    # a TRC or C3D file carries no confidence (each seen sample weighs 1 in the body fits): the
+    # same markers from markers.parquet, weighed so, give the pose to compare with
+    recorded = tables.read_markers(processed / "markers.parquet")
+    recorded.confidence = np.isfinite(recorded.positions).all(axis=-1).astype(float)
+    original = _process_again(recorded, processed)
     assert np.isfinite(original).all()
     err = np.abs(pose_raw - original)
     assert err[:, :3].max() * 1e3 < 1e-3 and np.degrees(err[:, 3:]).max() < 1e-3, (err[:, :3].max() * 1e3,
