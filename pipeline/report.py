@@ -17,9 +17,12 @@ DIR/report), written as one set (jawcore.atomic.ResultSet):
 
 from __future__ import annotations
 
+import hashlib
 import html
+import io
 import json
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from jawcore import provenance
-from jawcore.atomic import ResultSet, check_output_folder
+from jawcore.atomic import MANIFEST, ResultSet, check_output_folder
 from jawcore.errors import InputError
 
 from . import report_figures as figs
@@ -195,24 +198,75 @@ def _slug(text: str) -> str:
 
 
 class _Page:
-    """The HTML body and the figures, written under the report set's staging root."""
+    """The HTML body and the figures (PNG bytes by their path in the report), in memory until
+    the report's set writes them."""
 
-    def __init__(self, rs: ResultSet):
-        self.rs = rs
+    def __init__(self):
         self.parts: list[str] = []
-        self.figures: list[str] = []
+        self.figures: dict[str, bytes] = {}
 
     def add(self, text: str) -> None:
         self.parts.append(text)
 
     def figure(self, fig, name: str, caption: str) -> None:
         rel = f"{FIGURES}/{_slug(name)}.png"
-        if rel in self.figures:
-            raise ValueError(f"figure {rel} written twice")
-        fig.savefig(self.rs.path(rel), dpi=100)
-        self.figures.append(rel)
+        self._add_figure(rel, _png(fig))
         self.add(f'<figure><img src="{_esc(rel)}" alt="{_esc(caption)}"><figcaption class="note">{_esc(caption)}'
                  f"</figcaption></figure>")
+
+    def include(self, part: "ProcessPart") -> None:
+        """A recording's section drawn elsewhere (process_part), in its place on this page."""
+        for rel, png in part.figures.items():
+            self._add_figure(rel, png)
+        self.add(part.html)
+
+    def _add_figure(self, rel: str, png: bytes) -> None:
+        if rel in self.figures:
+            raise ValueError(f"figure {rel} written twice")
+        self.figures[rel] = png
+
+
+def _png(fig) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100)
+    return buffer.getvalue()
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProcessPart:
+    """One processed recording's section of the page, drawn from its folder (process_part):
+    its HTML, its figures (PNG bytes by their path in the report), and what the rest of the
+    page takes from it (its workspace table and warnings). `manifest` is the digest of the
+    folder's result-set manifest when it was drawn: a part is used only for those outputs."""
+
+    name: str
+    manifest: str | None
+    html: str
+    figures: dict[str, bytes]
+    workspace: pd.DataFrame
+    warnings: list[str]
+
+
+def _manifest_digest(folder: Path) -> str | None:
+    """The digest of the result-set manifest in `folder` (it changes with every set written
+    there), None without one."""
+    try:
+        return hashlib.sha256((folder / MANIFEST).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def process_part(folder: str | Path, name: str) -> ProcessPart:
+    """The section of the page for the process outputs in `folder`, named `name` (its path
+    below the report's DIR): read and drawn here, so that a study's workers draw their own
+    inputs' figures side by side (pipeline.study_jobs) and the report only assembles them."""
+    folder = Path(folder)
+    manifest = _manifest_digest(folder)
+    out = read_process_output(folder, name)
+    page = _Page()
+    _process_section(page, out)
+    return ProcessPart(name=out.name, manifest=manifest, html="\n".join(page.parts), figures=page.figures,
+                       workspace=out.workspace, warnings=out.warnings)
 
 
 def _provenance_lines(record: dict | None) -> str:
@@ -330,8 +384,23 @@ def _study_section(page: _Page, folder: Path) -> None:
                     "Each input's muscle length range, by group")
 
 
-def report(folder: str | Path, out: str | Path | None = None) -> Report:
-    """Write the report of the outputs at or below `folder` into `out` (default folder/report)."""
+def _parts(root: Path, processed: list[Path], given: Mapping[str, ProcessPart]) -> list[ProcessPart]:
+    """Each processed folder's part: the one given for its name when drawn from the outputs that
+    are there now, else drawn here."""
+    parts = []
+    for d in processed:
+        name = _name(root, d)
+        part = given.get(name)
+        if part is None or part.manifest is None or part.manifest != _manifest_digest(d):
+            stage(f"report: {name or d.name}")
+            part = process_part(d, name)
+        parts.append(part)
+    return parts
+
+
+def report(folder: str | Path, out: str | Path | None = None, *, parts: Mapping[str, ProcessPart] = {}) -> Report:
+    """Write the report of the outputs at or below `folder` into `out` (default folder/report).
+    `parts`: recordings' sections already drawn (process_part), by their path below `folder`."""
     root = Path(folder)
     if not root.is_dir():
         raise InputError(f"{root}: no such folder (give a folder jawlab wrote: process, replay, study or demo outputs)")
@@ -341,40 +410,41 @@ def report(folder: str | Path, out: str | Path | None = None) -> Report:
     if not processed and not replays and study_dir is None:
         raise InputError(f"{root}: holds no jawlab outputs (no jaw_pose.parquet with workspace.csv, no replay.parquet "
                          f"with metrics.json) at or below it")
-    outputs = [read_process_output(d, _name(root, d)) for d in processed]
-    runs = [read_replay_output(d, _name(root, d) or d.resolve().name) for d in replays]
-    warnings = [f"{o.name}: {w}" for o in outputs for w in o.warnings]
-    title = root.resolve().name
-    if study_dir is not None:
-        title = "study " + str(json.loads((study_dir / STUDY_SUMMARY).read_text()).get("name", title))
     with ResultSet(dest, "report", expected=[REPORT_FILE], option="--out") as rs:
-        page = _Page(rs)
+        sections = _parts(root, processed, parts)
+        runs = [read_replay_output(d, _name(root, d) or d.resolve().name) for d in replays]
+        warnings = [f"{p.name}: {w}" for p in sections for w in p.warnings]
+        title = root.resolve().name
+        if study_dir is not None:
+            title = "study " + str(json.loads((study_dir / STUDY_SUMMARY).read_text()).get("name", title))
+        page = _Page()
         page.add(f"<h1>jawlab report: {_esc(title)}</h1>")
         page.add(f'<p class="note">Made from the files in <code>{_esc(root.resolve())}</code> by jawlab '
-                 f"{_esc(provenance.jawlab_version())}: {len(outputs)} processed recordings, {len(runs)} robot runs. "
+                 f"{_esc(provenance.jawlab_version())}: {len(sections)} processed recordings, {len(runs)} robot runs. "
                  f"Every figure is a PNG file in {FIGURES}/ beside this page.</p>")
         if warnings:
             page.add("<h2>Every warning</h2><ul>" + "".join(f'<li class="warn">{_esc(w)}</li>' for w in warnings)
                      + "</ul>")
         if study_dir is not None:
             _study_section(page, study_dir)
-        if len(outputs) > 1:
-            tables = {o.name: o.workspace for o in outputs}
+        if len(sections) > 1:
+            tables = {p.name: p.workspace for p in sections}
             page.add("<h2>Workspace of every recording</h2>")
             page.figure(figs.workspace_figure({**tables, "pooled": pool(list(tables.values()))}, paper_table("ours"),
                                               "paper (our sign)"), "all-workspaces",
                         "Each recording's workspace and the pooled one, beside Table III (our sign convention)")
-        for o in outputs:
-            stage(f"report: {o.name}")
-            _process_section(page, o)
+        for part in sections:
+            page.include(part)
         if runs:
             _replay_sections(page, runs)
         text = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>jawlab report: '
                 f"{_esc(title)}</title><style>{_STYLE}</style></head><body>\n"
                 + "\n".join(page.parts) + "\n</body></html>\n")
+        for rel, png in page.figures.items():
+            rs.path(rel).write_bytes(png)
         rs.path(REPORT_FILE).write_text(text, encoding="utf-8")
         figures = list(page.figures)
-    return Report(dest / REPORT_FILE, [dest / f for f in figures], [o.name for o in outputs], [r.name for r in runs],
+    return Report(dest / REPORT_FILE, [dest / f for f in figures], [p.name for p in sections], [r.name for r in runs],
                   warnings)
 
 

@@ -21,6 +21,7 @@ out/ beside study.toml.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -296,11 +297,22 @@ def study(source: str | Path, *, out: str | Path | None = None, jobs: int | None
         else:
             todo.append(task)
             keys[item.id] = key
+    # Each task draws its input's part of the report; while any input is processed (the report is
+    # then written anew), the up-to-date ones' parts are drawn by the workers too, after the rest.
+    todo = [dataclasses.replace(t, report_part=report) for t in todo]
+    drawn = [dataclasses.replace(_task_of(tasks, i), process_input=False, report_part=True)
+             for i, r in results.items() if r.status == "up to date"] if report and todo else []
     by_id = {i.id: i for i in definition.inputs}
-    for n, outcome in enumerate(runner(jobs, scheduler)(todo), 1):
-        item = by_id[outcome.id]
+    parts = {}
+    n = 0
+    for outcome in runner(jobs, scheduler)(todo + drawn):
+        if outcome.part is not None:
+            parts[outcome.id] = outcome.part
+        if outcome.status == "drawn":
+            continue
+        n += 1
         stage(f"study: {n}/{len(todo)} {outcome.id} {outcome.status} {outcome.reason}")
-        results[outcome.id] = _result(item, outcome, out, keys[outcome.id])
+        results[outcome.id] = _result(by_id[outcome.id], outcome, out, keys[outcome.id])
     ordered = tuple(results[i.id] for i in definition.inputs)
 
     from .study_tables import write_study_set
@@ -311,11 +323,15 @@ def study(source: str | Path, *, out: str | Path | None = None, jobs: int | None
         from .report import report as write_report
 
         with provenance.scope(record):
-            report_path = write_report(out, out / REPORT_FOLDER).html
+            report_path = write_report(out, out / REPORT_FOLDER, parts=parts).html
     elif report:
         report_path = out / REPORT_FOLDER / "report.html"
     return StudyResult(study=definition, out=out, inputs=ordered, rewritten=rewritten or bool(todo),
                        seconds=time.perf_counter() - t_start, report=report_path)
+
+
+def _task_of(tasks: list[Task], id_: str) -> Task:
+    return next(t for t in tasks if t.id == id_)
 
 
 def _result(item: StudyInput, outcome: Outcome, out: Path, key: str) -> InputResult:

@@ -5,7 +5,10 @@ everywhere (`run_task`), so the outputs are the same whichever runs them.
 A task processes one input into its own result set (pipeline.process with `out`), inside
 the study's provenance scope, and returns an `Outcome`: what happened, the one-line
 reason of a failure, the seconds it took and the resume key of what it wrote. A failure
-never escapes a task: the others go on.
+never escapes a task: the others go on. A task also draws its input's section of the
+study's report (pipeline.report.process_part), so that the figures are drawn side by side
+in the workers and the report, written last in the study's own process, only assembles
+them; a task with `process_input` false only draws (an input that is up to date).
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ class Task:
     set: tuple[str, ...] = ()
     threads: int | None = None          # per task (OpenCV, numba); None: as the worker allows
     provenance: provenance.Provenance | None = None  # the study command's (line, time)
+    process_input: bool = True           # False: the outputs are there, only draw the report's part
+    report_part: bool = False            # draw the input's section of the report (Outcome.part)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -44,6 +49,7 @@ class Outcome:
     detail: str = ""
     seconds: float = 0.0
     key: str = ""                        # resume key of what was written
+    part: object = None                  # pipeline.report.ProcessPart, when the task drew it
 
 
 def limit_threads(threads: int | None) -> None:
@@ -105,8 +111,10 @@ def _calibrate_first(source: Path) -> None:
 
 
 def run_task(task: Task) -> Outcome:
-    """Process one input; never raises (a failure is an Outcome)."""
+    """Process one input and draw its part of the report; never raises (a failure is an Outcome)."""
     t0 = time.perf_counter()
+    if not task.process_input:
+        return Outcome(id=task.id, status="drawn", part=_report_part(task), seconds=time.perf_counter() - t0)
     try:
         limit_threads(task.threads)
         from .process import process
@@ -114,12 +122,26 @@ def run_task(task: Task) -> Outcome:
         with provenance.scope(task.provenance):
             _calibrate_first(task.source)
             process(task.source, out=task.out, config=task.config, overrides=task.overrides, set=task.set)
-        return Outcome(id=task.id, status="processed", seconds=time.perf_counter() - t0, key=current_key(task))
+        key = current_key(task)
     except InputError as exc:
         return Outcome(id=task.id, status="failed", reason=str(exc), seconds=time.perf_counter() - t0)
     except Exception as exc:  # a bug: keep the traceback for the report, go on with the others
         return Outcome(id=task.id, status="failed", reason=f"internal error: {exc.__class__.__name__}: {exc}",
                        internal=True, detail=traceback.format_exc(), seconds=time.perf_counter() - t0)
+    part = _report_part(task) if task.report_part else None
+    return Outcome(id=task.id, status="processed", seconds=time.perf_counter() - t0, key=key, part=part)
+
+
+def _report_part(task: Task):
+    """The input's section of the report, drawn from its outputs; None when drawing fails here
+    (the report then draws it itself, and says why if it fails there too)."""
+    try:
+        from .report import process_part
+
+        with provenance.scope(task.provenance):
+            return process_part(task.out, task.id)
+    except Exception:  # the study's own report tries again, where a failure is seen
+        return None
 
 
 # --- where the tasks run ---------------------------------------------------------------------
