@@ -247,7 +247,7 @@ def _previous(out: Path) -> dict[str, dict]:
 def _check_study_settings(study: Study, config: Path | None, set_: tuple[str, ...]) -> None:
     """The study's own settings (its [settings], each input's, --config, --set) checked before any
     work: a mistake there is the study's, not one input's."""
-    from .process import process_settings
+    from .process_settings import process_settings
 
     for where, overrides in [("[settings]", study.settings)] + [
             (f"the settings of input {i.id}", _merge(study.settings, i.settings)) for i in study.inputs if i.settings]:

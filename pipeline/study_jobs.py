@@ -80,8 +80,8 @@ def limit_threads(threads: int | None) -> None:
 
 
 def settings_of(task: Task):
-    """The effective settings process() will use for the task (pipeline.process.process_settings)."""
-    from .process import process_settings
+    """The effective settings process() will use for the task (pipeline.process_settings)."""
+    from .process_settings import process_settings
 
     return process_settings(task.source, config=task.config, overrides=task.overrides, set=task.set)
 
@@ -89,7 +89,7 @@ def settings_of(task: Task):
 def current_key(task: Task) -> str:
     """The resume key of the task's input and settings as they are now (no work done): made of
     what process() records (process.provenance_fields) and the version."""
-    from .process import provenance_fields
+    from .process_settings import provenance_fields
 
     record = provenance_fields(task.source, settings_of(task), task.config)
     return provenance.resume_key(provenance.jawlab_version(), provenance.git_commit()[0],

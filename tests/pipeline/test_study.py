@@ -1,10 +1,9 @@
-"""`jawlab study`: two sample subjects and a copy of one with a broken video.
+"""`jawlab study`: the three sample subjects and a copy of one with a broken video.
 
-The sessions are the demo's (test_demo.demo_output: rendered and calibrated once per test
-run), listed in a study.toml with two groups. Two subjects, not the three of the issue's
-study: every run below processes each input and redraws the report's figures (about 4 s of
-CPU per input), and the suite's budget is about a minute for all of this module; the three
-subjects (twice each) are the bench's study (tests/bench/bench_study.py). One sequence of runs, each checked here:
+The sessions are the demo's (test_demo.demo_output: the three sample subjects of data/sample/,
+shortened to DEMO_SECONDS, rendered and calibrated once per test run), listed in a study.toml
+with two groups (S2 and S3 in one, so that a group pools two members). One sequence of runs,
+each checked here:
 1. --jobs 1: the broken copy fails with its one-line reason naming the video, exit 2, the
    others complete; the study's tables pool exactly their members' own tables;
 2. the same again: nothing reprocessed, no file rewritten (times and inodes unchanged);
@@ -12,6 +11,9 @@ subjects (twice each) are the bench's study (tests/bench/bench_study.py). One se
 4. --jobs 2, and --scheduler on a 2-worker dask LocalCluster, into fresh folders: the
    outputs equal the --jobs 1 ones in every field but the timing ones (when and how the
    run was started, seconds taken) and the report's naming of its own folder.
+The runs are the fewest that check all this (three full runs: one per way of running; the
+others process nothing or one input), shared by the tests through module-scoped fixtures,
+and the --jobs 1 outputs are read once for both comparisons.
 How long each run takes is `make bench`'s (tests/bench/bench_study.py), not a test's.
 """
 
@@ -38,9 +40,9 @@ from tests.pipeline.test_demo import demo_output
 
 pytestmark = pytest.mark.slow
 
-SUBJECTS = ("S1", "S2")
+SUBJECTS = ("S1", "S2", "S3")
 STUDY_TOML = """
-name = "three samples"
+name = "three sample subjects"
 
 [[input]]
 path = "sessions/S1"
@@ -53,7 +55,15 @@ group = "clench"
 [[input]]
 path = "sessions/S2"
 group = "grind"
+
+[[input]]
+path = "sessions/S3"
+group = "grind"
 """
+
+
+#: Each input's status after a run of the whole study into a fresh folder.
+FIRST_RUN = {"S1": "processed", "S1-broken": "failed", "S2": "processed", "S3": "processed"}
 
 
 def _files(folder: Path) -> dict[str, tuple[int, int]]:
@@ -108,7 +118,7 @@ def _status(text: str) -> dict[str, str]:
 def test_the_broken_copy_fails_with_its_reason_and_the_others_complete(runs, sequence):
     first = sequence.first
     assert first.code == 2
-    assert _status(first.out) == {"S1": "processed", "S1-broken": "failed", "S2": "processed"}
+    assert _status(first.out) == FIRST_RUN
     reason = [line for line in first.err.splitlines() if line.startswith("jawlab study: S1-broken:")]
     assert len(reason) == 1 and str(runs.video) in reason[0] and "video" in reason[0]
     assert not (runs.out / "S1-broken").exists()
@@ -128,13 +138,13 @@ def _workspace(folder: Path) -> pd.DataFrame:
 def test_the_tables_pool_exactly_their_members(runs, sequence):
     own = {name: _workspace(runs.out / name) for name in SUBJECTS}
     groups = pd.read_csv(runs.out / "study" / "workspace_groups.csv", comment="#", index_col=[0, 1])
-    for group, members in (("clench", ["S1"]), ("grind", ["S2"])):
+    for group, members in (("clench", ["S1"]), ("grind", ["S2", "S3"])):
         assert groups.loc[(group, "min"), "members"] == ";".join(members)
         for col in own["S1"].columns:
             assert groups.loc[(group, "min"), col] == pytest.approx(min(own[m].loc["min", col] for m in members), abs=1e-4)
             assert groups.loc[(group, "max"), col] == pytest.approx(max(own[m].loc["max", col] for m in members), abs=1e-4)
     pooled = pd.read_csv(runs.out / "study" / "workspace_pooled.csv", comment="#", index_col=[0, 1])
-    assert pooled.loc[("pooled", "min"), "members"] == "S1;S2"
+    assert pooled.loc[("pooled", "min"), "members"] == "S1;S2;S3"
     for col in own["S1"].columns:
         assert pooled.loc[("pooled", "min"), col] == pytest.approx(min(t.loc["min", col] for t in own.values()), abs=1e-4)
         assert pooled.loc[("pooled", "max"), col] == pytest.approx(max(t.loc["max", col] for t in own.values()), abs=1e-4)
@@ -157,13 +167,13 @@ def test_the_outputs_record_the_installed_version_and_the_study_command(runs, se
 
 def test_a_second_run_rewrites_nothing(runs, sequence):
     assert sequence.second.code == 2  # the broken copy is still listed, with its reason
-    assert _status(sequence.second.out) == {"S1": "up to date", "S1-broken": "failed", "S2": "up to date"}
+    assert _status(sequence.second.out) == {"S1": "up to date", "S1-broken": "failed", "S2": "up to date", "S3": "up to date"}
     assert "nothing rewritten" in sequence.second.out and str(runs.video) in sequence.second.err
     assert sequence.files[1] == sequence.files[0]
 
 
 def test_editing_one_sessions_settings_reprocesses_only_it(runs, sequence):
-    assert _status(sequence.third.out) == {"S1": "up to date", "S1-broken": "failed", "S2": "processed"}
+    assert _status(sequence.third.out) == {"S1": "up to date", "S1-broken": "failed", "S2": "processed", "S3": "up to date"}
     before, after = sequence.files[1], sequence.files[2]
     changed = {name.split("/")[0] for name in set(before) | set(after) if before.get(name) != after.get(name)}
     assert changed == {"S2", "study", "report"}
@@ -215,37 +225,47 @@ def _content(path: Path):
     return path.read_bytes()
 
 
-def _assert_same_outputs(a: Path, b: Path) -> None:
-    files_a, files_b = sorted(_files(a)), sorted(_files(b))
-    assert files_a == files_b
-    for name in files_a:
-        # as text: NaN (a sample without a pose) equals NaN there, unlike in a list of floats
-        ca, cb = (json.dumps(_content(d / name), sort_keys=True, default=repr) for d in (a, b))
-        if ca != cb:
-            pytest.fail(f"{name} differs between {a} and {b}")
+def _contents(folder: Path) -> dict[str, str]:
+    """Every file's content below `folder` (_content) as text: NaN (a sample without a pose)
+    equals NaN there, unlike in a list of floats."""
+    return {name: json.dumps(_content(folder / name), sort_keys=True, default=repr) for name in sorted(_files(folder))}
 
 
-def test_two_jobs_give_the_outputs_of_one(runs, sequence):
+@pytest.fixture(scope="module")
+def one_job(runs, sequence):
+    """The --jobs 1 outputs (after run 3), read once for both comparisons."""
+    return _contents(runs.out)
+
+
+def _assert_same_outputs(reference: dict[str, str], b: Path) -> None:
+    other = _contents(b)
+    assert sorted(other) == sorted(reference)
+    for name, text in reference.items():
+        if other[name] != text:
+            pytest.fail(f"{name} differs between the --jobs 1 outputs and {b}")
+
+
+def test_two_jobs_give_the_outputs_of_one(runs, one_job):
     out = runs.base / "out-jobs2"
     done = _study(runs.toml, "--out", out, "--jobs", "2")
-    assert done.code == 2 and _status(done.out) == {"S1": "processed", "S1-broken": "failed", "S2": "processed"}
-    _assert_same_outputs(runs.out, out)
+    assert done.code == 2 and _status(done.out) == FIRST_RUN
+    _assert_same_outputs(one_job, out)
 
 
-def test_a_dask_cluster_gives_the_outputs_of_one_job(runs, sequence):
+def test_a_dask_cluster_gives_the_outputs_of_one_job(runs, one_job):
     distributed = pytest.importorskip("distributed")
     out = runs.base / "out-dask"
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   silence_logs=40) as cluster:
         done = _study(runs.toml, "--out", out, "--scheduler", cluster.scheduler_address)
-    assert done.code == 2 and _status(done.out) == {"S1": "processed", "S1-broken": "failed", "S2": "processed"}
-    _assert_same_outputs(runs.out, out)
+    assert done.code == 2 and _status(done.out) == FIRST_RUN
+    _assert_same_outputs(one_job, out)
 
 
 def test_a_folder_of_inputs_is_a_study_too(runs, tmp_path):
     study = load_study(runs.base / "sessions")
-    assert [i.id for i in study.inputs] == ["S1", "S1-broken", "S2"]
-    assert [i.subject for i in study.inputs] == ["S1", "S1", "S2"]  # from each session.toml
+    assert [i.id for i in study.inputs] == ["S1", "S1-broken", "S2", "S3"]
+    assert [i.subject for i in study.inputs] == ["S1", "S1", "S2", "S3"]  # from each session.toml
     assert study.inputs[0].path == (runs.base / "sessions" / "S1").resolve()
 
 
