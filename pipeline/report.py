@@ -13,6 +13,11 @@ DIR/report), written as one set (jawcore.atomic.ResultSet):
 - for each robot run: force and z over time; pure impedance beside fuzzy (Figs. 12-14);
 - for a study (DIR/study/study.json): its inputs and failures, the per-subject,
   per-group and pooled tables beside Table III with their members, the muscle summaries.
+
+Each recording's section is drawn from its folder alone (`process_part`): a study's
+workers draw their own inputs' sections beside each other and hand them to `report`
+(`parts`), which assembles the page; a part is used only for the outputs it was drawn
+from (their set manifest's digest), any other section is drawn here.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import html
 import io
 import json
 import re
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -256,6 +262,11 @@ def _manifest_digest(folder: Path) -> str | None:
         return None
 
 
+#: matplotlib shares its fonts between figures: one figure drawn at a time in a process (a Dask
+#: worker may run several tasks in threads).
+_DRAWING = threading.Lock()
+
+
 def process_part(folder: str | Path, name: str) -> ProcessPart:
     """The section of the page for the process outputs in `folder`, named `name` (its path
     below the report's DIR): read and drawn here, so that a study's workers draw their own
@@ -264,7 +275,8 @@ def process_part(folder: str | Path, name: str) -> ProcessPart:
     manifest = _manifest_digest(folder)
     out = read_process_output(folder, name)
     page = _Page()
-    _process_section(page, out)
+    with _DRAWING:
+        _process_section(page, out)
     return ProcessPart(name=out.name, manifest=manifest, html="\n".join(page.parts), figures=page.figures,
                        workspace=out.workspace, warnings=out.warnings)
 
