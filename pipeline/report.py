@@ -17,7 +17,9 @@ DIR/report), written as one set (jawcore.atomic.ResultSet):
 Each recording's section is drawn from its folder alone (`process_part`): a study's
 workers draw their own inputs' sections beside each other and hand them to `report`
 (`parts`), which assembles the page; a part is used only for the outputs it was drawn
-from (their set manifest's digest), any other section is drawn here.
+from (their set manifest's digest). The report keeps its sections (SECTIONS): the next
+report into the same folder reuses those whose outputs are unchanged, drawn by the same
+jawlab (version, commit, and this code); any other section is drawn anew.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from jawcore.atomic import MANIFEST, ResultSet, check_output_folder
 from jawcore.errors import InputError
 
 from . import report_figures as figs
-from .files import parquet_metadata, read_parquet
+from .files import parquet_metadata, read_parquet, write_json
 from .harmonics import CycleFit
 from .progress import stage
 from .tables import read_workspace_csv
@@ -48,6 +50,9 @@ from .workspace import PAPER_TABLE_III, SIGN_NOTE, paper_table, pool
 
 REPORT_FILE = "report.html"
 FIGURES = "figures"
+#: Each recording's section as drawn (its HTML, figures, and the outputs it shows), for the
+#: next report of the same folder to reuse where those outputs are unchanged.
+SECTIONS = "sections.json"
 #: The study's own files, in its folder STUDY_OUT/study/ (pipeline.study writes them).
 STUDY_SUMMARY = "study.json"
 
@@ -396,9 +401,41 @@ def _study_section(page: _Page, folder: Path) -> None:
                     "Each input's muscle length range, by group")
 
 
-def _parts(root: Path, processed: list[Path], given: Mapping[str, ProcessPart]) -> list[ProcessPart]:
-    """Each processed folder's part: the one given for its name when drawn from the outputs that
-    are there now, else drawn here."""
+def _drawn_by() -> str:
+    """What draws the sections: jawlab's version and commit, and this code (a checkout's edits)."""
+    h = hashlib.sha256(json.dumps([provenance.jawlab_version(), *provenance.git_commit()]).encode())
+    for module in (__file__, figs.__file__):
+        h.update(Path(module).read_bytes())
+    return h.hexdigest()
+
+
+def previous_parts(folder: str | Path, out: str | Path | None = None) -> dict[str, ProcessPart]:
+    """The sections of the report already in `out` (default folder/report) that still show the
+    outputs below `folder` as they are now (their set manifest unchanged, drawn by this jawlab),
+    by their path below `folder`."""
+    root = Path(folder)
+    dest = Path(out) if out is not None else root / "report"
+    try:
+        doc = json.loads((dest / SECTIONS).read_text())
+        if doc["drawn_by"] != _drawn_by():
+            return {}
+        parts = {}
+        for s in doc["sections"]:
+            where = root / s["folder"] if s["folder"] else root
+            if s["set_manifest_sha256"] is None or s["set_manifest_sha256"] != _manifest_digest(where):
+                continue
+            parts[s["folder"]] = ProcessPart(
+                name=s["name"], manifest=s["set_manifest_sha256"], html=s["html"],
+                figures={rel: (dest / rel).read_bytes() for rel in s["figures"]},
+                workspace=read_workspace_csv(where / "workspace.csv"), warnings=list(s["warnings"]))
+        return parts
+    except (OSError, ValueError, KeyError, TypeError, InputError):  # none, or not one this jawlab wrote
+        return {}
+
+
+def _parts(root: Path, processed: list[Path], given: Mapping[str, ProcessPart]) -> list[tuple[str, ProcessPart]]:
+    """Each processed folder's part, by its path below `root`: the one given when drawn from the
+    outputs that are there now, else drawn here."""
     parts = []
     for d in processed:
         name = _name(root, d)
@@ -406,7 +443,7 @@ def _parts(root: Path, processed: list[Path], given: Mapping[str, ProcessPart]) 
         if part is None or part.manifest is None or part.manifest != _manifest_digest(d):
             stage(f"report: {name or d.name}")
             part = process_part(d, name)
-        parts.append(part)
+        parts.append((name, part))
     return parts
 
 
@@ -423,7 +460,8 @@ def report(folder: str | Path, out: str | Path | None = None, *, parts: Mapping[
         raise InputError(f"{root}: holds no jawlab outputs (no jaw_pose.parquet with workspace.csv, no replay.parquet "
                          f"with metrics.json) at or below it")
     with ResultSet(dest, "report", expected=[REPORT_FILE], option="--out") as rs:
-        sections = _parts(root, processed, parts)
+        drawn = _parts(root, processed, {**previous_parts(root, dest), **parts})
+        sections = [p for _, p in drawn]
         runs = [read_replay_output(d, _name(root, d) or d.resolve().name) for d in replays]
         warnings = [f"{p.name}: {w}" for p in sections for w in p.warnings]
         title = root.resolve().name
@@ -455,6 +493,9 @@ def report(folder: str | Path, out: str | Path | None = None, *, parts: Mapping[
         for rel, png in page.figures.items():
             rs.path(rel).write_bytes(png)
         rs.path(REPORT_FILE).write_text(text, encoding="utf-8")
+        write_json(rs.path(SECTIONS), {"drawn_by": _drawn_by(), "sections": [
+            {"folder": name, "name": p.name, "set_manifest_sha256": p.manifest, "html": p.html,
+             "figures": list(p.figures), "warnings": p.warnings} for name, p in drawn]})
         figures = list(page.figures)
     return Report(dest / REPORT_FILE, [dest / f for f in figures], [p.name for p in sections], [r.name for r in runs],
                   warnings)

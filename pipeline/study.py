@@ -298,10 +298,16 @@ def study(source: str | Path, *, out: str | Path | None = None, jobs: int | None
             todo.append(task)
             keys[item.id] = key
     # Each task draws its input's part of the report; while any input is processed (the report is
-    # then written anew), the up-to-date ones' parts are drawn by the workers too, after the rest.
+    # then written anew), the up-to-date ones' parts that the last report cannot lend are drawn
+    # by the workers too, after the rest.
     todo = [dataclasses.replace(t, report_part=report) for t in todo]
-    drawn = [dataclasses.replace(_task_of(tasks, i), process_input=False, report_part=True)
-             for i, r in results.items() if r.status == "up to date"] if report and todo else []
+    drawn = []
+    if report and todo:
+        from .report import previous_parts
+
+        kept = previous_parts(out, out / REPORT_FOLDER)
+        drawn = [dataclasses.replace(_task_of(tasks, i), process_input=False, report_part=True)
+                 for i, r in results.items() if r.status == "up to date" and i not in kept]
     by_id = {i.id: i for i in definition.inputs}
     parts = {}
     n = 0

@@ -185,7 +185,7 @@ def test_editing_one_sessions_settings_reprocesses_only_it(runs, sequence):
 def _without_run_fields(record):
     if isinstance(record, dict):
         return {k: _without_run_fields(v) for k, v in record.items()
-                if k not in RUN_FIELDS and k not in ("seconds", "written_at", "wall_seconds")}
+                if k not in RUN_FIELDS and k not in ("seconds", "written_at", "wall_seconds", "set_manifest_sha256")}
     if isinstance(record, list):
         return [_without_run_fields(v) for v in record]
     return record
@@ -197,7 +197,8 @@ def _json_text(text: str):
 
 def _content(path: Path):
     """What a file holds, its timing fields left out (provenance.RUN_FIELDS, seconds, the
-    manifest's written_at, the recording's start time) and the one location field: the path
+    manifest's written_at and, in the report's sections.json, the digests of the manifests that
+    hold it, the recording's start time) and the one location field: the path
     of the folder the report was made from, which its page names. Nothing else: every
     table's every value, metadata, recording and figure byte must be equal."""
     name = path.name
