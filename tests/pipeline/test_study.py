@@ -209,6 +209,9 @@ def _content(path: Path):
     if name.endswith(".csv"):
         first, _, rest = path.read_text().partition("\n")
         return _json_text(first.removeprefix("# jawlab provenance: ")), rest
+    if name == "sections.json":  # the report's sections: their HTML as the page's
+        doc = _json_text(path.read_text())
+        return {**doc, "sections": [{**sec, "html": _page_text(sec["html"])} for sec in doc["sections"]]}
     if name.endswith(".json"):
         return _json_text(path.read_text())
     if name.endswith(".rrd"):
@@ -220,10 +223,15 @@ def _content(path: Path):
             temporal = entity.temporal.to_pydict() if entity.temporal is not None else None
             entities[entity_path] = (static, temporal)
         return entities
-    if name.endswith(".html"):  # the run (command line, time) and where the page is (its folder's path)
-        text = re.sub(r'<span class="run">.*?</span>', "", path.read_text())
-        return re.sub(r"Made from the files in <code>.*?</code>", "Made from the files in <code>DIR</code>", text)
+    if name.endswith(".html"):
+        return _page_text(path.read_text())
     return path.read_bytes()
+
+
+def _page_text(text: str) -> str:
+    """The report's HTML without the run (command line, time) and where the page is (its folder's path)."""
+    text = re.sub(r'<span class="run">.*?</span>', "", text)
+    return re.sub(r"Made from the files in <code>.*?</code>", "Made from the files in <code>DIR</code>", text)
 
 
 def _contents(folder: Path) -> dict[str, str]:
