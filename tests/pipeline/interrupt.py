@@ -4,6 +4,7 @@ complete-or-absent .rrd files)."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -49,7 +50,10 @@ def interrupt_while_logging(code: str, args: list[str], sig: int, parts: tuple[P
     """Run `python -c code *args` from the project root; once it prints the line "logging",
     note the files matching `parts` (folder, glob) and send it `sig`."""
     proc = subprocess.Popen([sys.executable, "-c", code, *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            # a suite started in the background by a shell without job control inherits
+                            # SIGINT ignored, and so would the child: give it a user's terminal default
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         for line in proc.stdout:
             if line.strip() == "logging":
